@@ -1,0 +1,1 @@
+"""Voxelmap-pointshell contact model (issue: Contact model). Not built yet."""

@@ -1,0 +1,1 @@
+"""Particle filter for contact sensing (issue: Tactile particle filter). Not built yet."""

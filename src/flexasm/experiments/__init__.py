@@ -1,0 +1,1 @@
+"""Reproductions of the publications' experiments. Not built yet."""

@@ -1,0 +1,1 @@
+"""Assembly-by-disassembly planning. Not built yet."""

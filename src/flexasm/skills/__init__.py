@@ -1,0 +1,1 @@
+"""Object-centric robot skills (issue: Adaptive insertion skills). Not built yet."""

@@ -1,0 +1,1 @@
+"""World state and product storage. Not built yet."""
