@@ -12,8 +12,8 @@
   Armature (reflected rotor inertia) and joint damping: plausible values chosen by
   flexasm, not from KUKA; the URDF gives damping 0.5 Nms/rad.
   Collision: one capsule per link between consecutive joint origins (radii chosen to
-  enclose the housing); arm geoms do not collide with each other (contype 2,
-  conaffinity 1), only with the environment.
+  enclose the housing); arm geoms collide neither with each other nor with the held part
+  (contype 2, conaffinity 0), only with environment geoms whose conaffinity has bit 2.
 -->
 <mujoco model="iiwa14">
   <compiler angle="radian" autolimits="true"/>
@@ -22,7 +22,7 @@
   <default>
     <default class="iiwa">
       <joint type="hinge" axis="0 0 1" damping="0.5" armature="0.1"/>
-      <geom type="capsule" contype="2" conaffinity="1" group="3" rgba="1 0.42 0.04 1" density="0"/>
+      <geom type="capsule" contype="2" conaffinity="0" group="3" rgba="1 0.42 0.04 1" density="0"/>
       <motor ctrllimited="true"/>
     </default>
   </default>
