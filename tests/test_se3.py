@@ -163,7 +163,9 @@ def test_log_pose_against_logm_and_round_trip(H):
     t = se3.log_pose(H)
     np.testing.assert_allclose(se3.exp_twist(t), H, atol=1e-12)
     if np.linalg.norm(t[3:]) < np.pi - 1e-3:  # logm's principal branch is ill-conditioned at pi
-        np.testing.assert_allclose(hat(t), np.real(scipy.linalg.logm(H)), atol=1e-8)
+        with np.errstate(all="ignore"):  # logm's norm estimator warns on near-identity input
+            L = np.real(scipy.linalg.logm(H))
+        np.testing.assert_allclose(hat(t), L, atol=1e-8)
 
 
 @SETTINGS

@@ -161,9 +161,9 @@ def log_so3(R) -> np.ndarray:
     sin_t = np.where(small, 1.0, np.sin(th))
     k = np.where(small, 1.0 + th * th / 6.0 + 7.0 * th**4 / 360.0, th / sin_t)
     w = k[..., None] * s
-    # Past pi/2, s = sin(theta) axis shrinks to nothing; read the axis from the
-    # symmetric part instead, (R + R^T)/2 = c I + (1 - c) a a^T, and take its
-    # sign from s.
+    # Towards pi, s = sin(theta) axis shrinks to rounding noise. For obtuse
+    # angles read the axis from the symmetric part, (R + R^T)/2 = c I + (1 - c) a a^T,
+    # which stays well conditioned, and take only its sign from s.
     obtuse = c < 0.0
     if np.any(obtuse):
         sym = 0.5 * (R + np.swapaxes(R, -1, -2))

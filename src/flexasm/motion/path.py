@@ -1,0 +1,81 @@
+"""Object-centric paths: sequences of poses `H_CD,l` of the held part relative to the hole.
+
+A path is given relative to the environment part C, so the same skill works
+wherever C is; it is refined by interpolation (Publication 4 Sec. 6.1: 0.5 points
+per mm in translation and 1 point per degree in rotation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+
+# Publication 4, Table 1: the tilt-and-align path T-bar, (x, y, z) in mm and ZYX
+# Euler (alpha, beta, gamma) in deg, of D relative to C (C at the hole entrance).
+T_BAR_PUB4 = np.array([
+    [-10.0, 0.0, 10.0, 0.0, 10.0, 0.0],
+    [10.0, 0.0, -2.0, 0.0, 10.0, 0.0],
+    [0.0, 0.0, -2.0, -3.0, 10.0, 0.0],
+    [0.0, 0.0, -10.0, 3.0, 0.0, 0.0],
+    [0.0, 0.0, -70.0, 0.0, 0.0, 0.0],
+])
+T_BAR_DEPTH_PUB4 = 60.0  # mm, hole depth the path was written for (last point 10 mm below the bottom)
+
+
+def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = True) -> "ObjectCentricPath":
+    """T-bar of Publication 4 for a hole of the given depth (m).
+
+    The last point lies `overshoot` below the bottom, so the impedance controller
+    presses the part onto it (Pub. 4: 10 mm below a 60 mm deep hole).
+    `twist=False` drops the +-3 deg turns about the hole axis (for parts guided
+    by ridges, where a turn would jam).
+    """
+    pts = T_BAR_PUB4.copy()
+    pts[-1, 2] = -(depth + overshoot) * 1e3
+    if not twist:
+        pts[:, 3] = 0.0
+    return ObjectCentricPath.from_mm_deg(pts)
+
+
+@dataclass(frozen=True)
+class ObjectCentricPath:
+    """Key poses `H_CD` (K, 4, 4) of the held part D relative to C."""
+
+    H_CD: np.ndarray
+
+    def __post_init__(self):
+        H = np.asarray(self.H_CD, dtype=float)
+        if H.ndim != 3 or H.shape[1:] != (4, 4) or len(H) < 1:
+            raise ConfigError("path", H.shape, "needs at least one 4x4 pose")
+        object.__setattr__(self, "H_CD", H)
+
+    @classmethod
+    def from_mm_deg(cls, points) -> "ObjectCentricPath":
+        """Points `(x, y, z, alpha, beta, gamma)` in mm and deg (ZYX Euler), as the papers list them."""
+        p = np.asarray(points, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 6 or not np.all(np.isfinite(p)):
+            raise ConfigError("path", p.shape, "needs rows of 6 finite numbers (x, y, z mm; alpha, beta, gamma deg)")
+        state = np.concatenate([p[:, :3] * 1e-3, np.deg2rad(p[:, 3:])], axis=1)
+        return cls(se3.pose_from_state(state))
+
+    def __len__(self) -> int:
+        return len(self.H_CD)
+
+    def interpolated(self, points_per_mm: float = 0.5, points_per_deg: float = 1.0) -> "ObjectCentricPath":
+        """Refine: each segment gets max(ceil(0.5/mm * length), ceil(1/deg * angle), 1) steps."""
+        out = [self.H_CD[0]]
+        for H0, H1 in zip(self.H_CD[:-1], self.H_CD[1:]):
+            dist_mm = 1e3 * np.linalg.norm(H1[:3, 3] - H0[:3, 3])
+            ang_deg = np.rad2deg(se3.rotation_distance(H0[:3, :3], H1[:3, :3]))
+            k = max(int(np.ceil(points_per_mm * dist_mm - 1e-9)), int(np.ceil(points_per_deg * ang_deg - 1e-9)), 1)
+            for s in np.arange(1, k + 1) / k:
+                out.append(se3.interpolate_pose(H0, H1, s))
+        return ObjectCentricPath(np.array(out))
+
+    def in_base(self, H_BC: np.ndarray) -> np.ndarray:
+        """The targets `H_BD = H_BC H_CD` (K, 4, 4) for a given (estimated or nominal) pose of C."""
+        return H_BC @ self.H_CD

@@ -1,0 +1,184 @@
+"""The simulated torque-controlled arm: a `RobotInterface` over the MuJoCo workcell.
+
+Per physics step (1 kHz): `mj_step1` (kinematics, contacts, bias forces), the
+impedance controller's torques, limit checks, `mj_step2` (constraint forces,
+integration). At each measurement time (33 Hz default) it reports what a real
+arm reports: q, dq and the external joint torque estimate
+
+    tau_ext = sum over contacts c on the arm of  J_c(q)^T f_c       (f_c from mj_contactForce)
+
+plus Gaussian noise, bias and an optional low-pass, but never a pose of anything
+in the environment. Ground truth is kept separately for evaluation code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from flexasm.geometry import se3
+from flexasm.robot.interface import ImpedanceCommand, Measurement, RobotStatus
+from flexasm.sim.controller import CartesianImpedanceController
+from flexasm.sim.workcell import Workcell
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What only the simulator knows, at one measurement time."""
+
+    t: float
+    H_BC: np.ndarray  # true pose of the environment part
+    H_BD: np.ndarray  # true pose of the held part
+    wrench_D: np.ndarray  # (6,) total contact wrench on the held part, (f, m) in D about D
+    tau_ext_true: np.ndarray  # (n,) noise-free external joint torque
+    contact_force: float  # N, |f| of wrench_D
+
+
+class SimRobot:
+    """Implements `flexasm.robot.interface.RobotInterface` on a `Workcell`."""
+
+    def __init__(self, workcell: Workcell, rng: np.random.Generator,
+                 on_sample: Callable[[Measurement, GroundTruth], None] | None = None):
+        self.wc = workcell
+        self.m, self.d = workcell.model, workcell.data
+        self.rng = rng
+        self.on_sample = on_sample
+        cfg = workcell.cfg
+        self.sensor = cfg.sensor
+        self.ctrl = CartesianImpedanceController(self.m, workcell.site_D, workcell.dof_ids, workcell.q_start,
+                                                 cfg.controller)
+        self._status = RobotStatus.OK
+        self.status_reason = ""
+        self._sample_period = 1.0 / self.sensor.rate_hz
+        self._next_sample = 0.0
+        self._tau_lp: np.ndarray | None = None
+        self._jacp = np.zeros((3, self.m.nv))
+        self._jacr = np.zeros((3, self.m.nv))
+        self._arm_body = np.zeros(self.m.nbody, dtype=bool)
+        self._arm_body[workcell.arm_bodies] = True
+        self.max_contact_force = 0.0
+        self.latest_ground_truth: GroundTruth | None = None
+        n = len(workcell.dof_ids)
+        if len(self.sensor.tau_bias) != n:
+            raise ValueError(f"sensor.tau_bias needs {n} values, got {len(self.sensor.tau_bias)}")
+
+    # -- RobotInterface ------------------------------------------------------------
+    @property
+    def n_joints(self) -> int:
+        return len(self.wc.dof_ids)
+
+    @property
+    def H_AD(self) -> np.ndarray:
+        return self.wc.cfg.H_AD.copy()
+
+    @property
+    def status(self) -> RobotStatus:
+        return self._status
+
+    @property
+    def t(self) -> float:
+        return float(self.d.time)
+
+    def command(self, cmd: ImpedanceCommand) -> None:
+        self.ctrl.set_command(cmd)
+
+    def measure(self) -> Measurement:
+        """Simulate up to the next sample time and return that sample."""
+        while True:
+            t, q, dq, tau_true, w_D = self._step()
+            if t + 1e-9 >= self._next_sample:
+                self._next_sample += self._sample_period
+                return self._sample(t, q, dq, tau_true, w_D)
+
+    # -- simulation ----------------------------------------------------------------
+    def _step(self):
+        m, d, wc = self.m, self.d, self.wc
+        mujoco.mj_step1(m, d)
+        t = d.time
+        q = d.qpos[wc.qpos_ids].copy()
+        dq = d.qvel[wc.dof_ids].copy()
+        tau = self.ctrl.torque(d, t)
+        over = np.abs(tau) > wc.tau_max
+        if np.any(over) and self._status is RobotStatus.OK:
+            j = int(np.argmax(np.abs(tau) / wc.tau_max))
+            self._stop(RobotStatus.TORQUE_LIMIT, f"joint {j + 1} torque {tau[j]:.1f} Nm beyond {wc.tau_max[j]:.0f} Nm")
+        d.ctrl[wc.actuator_ids] = np.clip(tau, -wc.tau_max, wc.tau_max)
+        mujoco.mj_step2(m, d)
+        # Contact forces of this step, at the configuration of mj_step1 (xpos is not yet updated).
+        tau_true, w_D = self._external_torque()
+        f = float(np.linalg.norm(w_D[:3]))
+        self.max_contact_force = max(self.max_contact_force, f)
+        if f > wc.cfg.controller.force_limit and self._status is RobotStatus.OK:
+            self._stop(RobotStatus.FORCE_LIMIT, f"contact force {f:.0f} N beyond {wc.cfg.controller.force_limit:.0f} N")
+        if self.sensor.lowpass_hz is not None:
+            a = 1.0 - np.exp(-2.0 * np.pi * self.sensor.lowpass_hz * m.opt.timestep)
+            self._tau_lp = tau_true.copy() if self._tau_lp is None else self._tau_lp + a * (tau_true - self._tau_lp)
+            tau_true = self._tau_lp
+        return t, q, dq, tau_true, w_D
+
+    def _stop(self, status: RobotStatus, reason: str) -> None:
+        self._status = status
+        self.status_reason = reason
+        self.ctrl.hold(self.ctrl.current_H_BD(self.d))
+
+    def _external_torque(self):
+        """tau_ext = sum_c J_c^T f_c over contacts on arm bodies; and the wrench on the held part in D."""
+        m, d, wc = self.m, self.d, self.wc
+        n = len(wc.dof_ids)
+        tau = np.zeros(n)
+        x_D = d.site_xpos[wc.site_D]
+        R_BD = d.site_xmat[wc.site_D].reshape(3, 3)
+        f_D = np.zeros(3)
+        m_D = np.zeros(3)
+        c6 = np.zeros(6)
+        # Accumulate per body the wrench about the body origin, then one Jacobian per body.
+        per_body: dict[int, np.ndarray] = {}
+        for i in range(d.ncon):
+            con = d.contact[i]
+            if con.efc_address < 0:
+                continue
+            b1 = m.geom_bodyid[con.geom1]
+            b2 = m.geom_bodyid[con.geom2]
+            on1, on2 = self._arm_body[b1], self._arm_body[b2]
+            if on1 == on2:
+                continue
+            mujoco.mj_contactForce(m, d, i, c6)
+            frame = con.frame.reshape(3, 3)  # rows: normal, tangent1, tangent2 (normal points geom1 -> geom2)
+            f = frame.T @ c6[:3]  # force on geom2, in B
+            tq = frame.T @ c6[3:]
+            if on1:
+                f, tq, b = -f, -tq, b1
+            else:
+                b = b2
+            w = per_body.setdefault(b, np.zeros(6))
+            w[:3] += f
+            w[3:] += tq + np.cross(con.pos - d.xpos[b], f)
+            if b == wc.held_body:
+                f_D += f
+                m_D += tq + np.cross(con.pos - x_D, f)
+        for b, w in per_body.items():
+            mujoco.mj_jac(m, d, self._jacp, self._jacr, d.xpos[b], b)
+            tau += self._jacp[:, wc.dof_ids].T @ w[:3] + self._jacr[:, wc.dof_ids].T @ w[3:]
+        w_D = np.concatenate([R_BD.T @ f_D, R_BD.T @ m_D])
+        return tau, w_D
+
+    def _sample(self, t, q, dq, tau_true, w_D) -> Measurement:
+        s = self.sensor
+        n = self.n_joints
+        tau_meas = tau_true + np.asarray(s.tau_bias) + (self.rng.normal(0.0, s.tau_sigma, n) if s.tau_sigma > 0 else 0.0)
+        dq_meas = dq + (self.rng.normal(0.0, s.dq_sigma, n) if s.dq_sigma > 0 else 0.0)
+        t = float(t)
+        meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas)
+        gt = GroundTruth(t=t, H_BC=self.wc.H_BC(), H_BD=self._H_BD_at_step1(), wrench_D=w_D,
+                         tau_ext_true=tau_true.copy(), contact_force=float(np.linalg.norm(w_D[:3])))
+        self.latest_ground_truth = gt
+        if self.on_sample is not None:
+            self.on_sample(meas, gt)
+        return meas
+
+    def _H_BD_at_step1(self) -> np.ndarray:
+        d = self.d
+        return se3.make_pose(d.site_xmat[self.wc.site_D].reshape(3, 3), d.site_xpos[self.wc.site_D])

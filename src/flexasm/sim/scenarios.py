@@ -1,0 +1,84 @@
+"""Scenario library: which parts, where, grasped how, inserted along which path.
+
+A scenario fixes the nominal pose `H_BCbar` of the environment part; the true
+pose is `H_BC = H_BCbar H_CbarC(x)` with an offset state x = (x, y, z, alpha,
+beta, gamma) that only the simulator knows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from flexasm.errors import UnknownNameError
+from flexasm.geometry import parts, se3
+from flexasm.geometry.parts import Part
+from flexasm.motion.path import ObjectCentricPath, tilt_and_align_path
+from flexasm.sim.workcell import SensorConfig, WorkcellConfig
+
+# Where the environment part stands on the table, in B (m); flexasm's choice, well inside the iiwa's reach.
+TABLE_XY = (0.60, 0.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    held: Callable[[], Part]
+    env: Callable[[], Part]
+    twist: bool = True  # keep the +-3 deg turns of T-bar
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+
+    def build(self, offset: np.ndarray | None = None, sensor: SensorConfig | None = None) -> "ScenarioInstance":
+        held, env = self.held(), self.env()
+        depth = -env.frames["T"][2, 3]
+        path = tilt_and_align_path(depth, twist=self.twist)
+        # The block stands on the table top (z = 0 in B); C is its entrance.
+        z_C = -float(env.mesh.bounds[0, 2])
+        H_BCbar = se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C]))
+        x = np.zeros(6) if offset is None else np.asarray(offset, dtype=float)
+        H_BC = H_BCbar @ se3.pose_from_state(x)
+        length = float(held.mesh.bounds[1, 2])
+        # Grasp: the part hangs below the flange; its top face on the flange, D at its bottom, z_D = -z_A.
+        H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, length]))
+        H_BD_start = H_BCbar @ path.H_CD[0]
+        wc = WorkcellConfig(held=held, env=env, H_AD=H_AD, H_BC=H_BC, H_BD_start=H_BD_start,
+                            sensor=sensor or self.sensor)
+        return ScenarioInstance(self, wc, H_BCbar, x, path)
+
+
+@dataclass(frozen=True)
+class ScenarioInstance:
+    scenario: Scenario
+    workcell: WorkcellConfig
+    H_BCbar: np.ndarray  # nominal pose, what the robot program assumes
+    offset: np.ndarray  # true offset state (simulation only)
+    path: ObjectCentricPath
+
+    @property
+    def H_CT(self) -> np.ndarray:
+        return self.workcell.env.frames["T"]
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        Scenario("profile-fixture", "200 mm 40x40 aluminium profile into the two-sided slot fixture (Publication 2)",
+                 held=parts.aluminium_profile, env=parts.profile_fixture, twist=False),
+        Scenario("round-peg", "round peg 78.9 mm into round hole 79.1 mm, depth 60 mm (Publications 3-5)",
+                 held=parts.round_peg, env=parts.round_hole),
+        Scenario("square-peg", "square peg 79.8 mm into square hole 80.0 mm, depth 60 mm (Publication 4)",
+                 held=parts.square_peg, env=parts.square_hole),
+        Scenario("round-in-square", "round peg 78.9 mm into square hole 80.0 mm (Publication 4)",
+                 held=parts.round_peg, env=parts.square_hole),
+    ]
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise UnknownNameError("scenario", name, SCENARIOS) from None

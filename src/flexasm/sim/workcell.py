@@ -1,0 +1,190 @@
+"""The MuJoCo workcell: table, torque-controlled arm, held part D, environment part C.
+
+The world frame of the simulation is the robot base `B`. The held part is rigidly
+attached to the flange `A` at the grasp `H_AD`; the environment part sits at its
+true pose `H_BC` (a mocap body, so that later scenarios can move it). Ground
+truth lives here and reaches only evaluation code.
+
+Collision filtering (contype / conaffinity bits): arm links 2/0, held part 1/1,
+environment 1/3. So the arm touches the environment but neither itself nor the
+held part, and the held part touches the environment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+
+import mujoco
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+from flexasm.geometry.parts import Part
+from flexasm.sim.controller import ControllerConfig
+from flexasm.sim.part_geoms import add_part_geoms, set_body_inertial
+
+ARM_PREFIX = "arm/"
+IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+# Elbow-up posture used as IK seed and null-space target (rad); flexasm's choice.
+IIWA_Q_NULL = np.array([0.0, 0.5, 0.0, -1.4, 0.0, 1.2, 0.0])
+
+
+def iiwa14_path() -> str:
+    return str(resources.files("flexasm.robot") / "models" / "iiwa14.xml")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """What the simulated arm reports, and how badly (defaults: issue 'Foundation')."""
+
+    rate_hz: float = 33.0  # Hz, Publication 2 Sec. IV-A
+    tau_sigma: float = 0.5  # Nm, Gaussian noise on tau_ext
+    tau_bias: tuple[float, ...] = (0.0,) * 7  # Nm, constant offset per joint
+    lowpass_hz: float | None = None  # first-order low-pass of tau_ext before sampling; None: off
+    dq_sigma: float = 0.0  # rad/s
+
+    def __post_init__(self):
+        if not self.rate_hz > 0:
+            raise ConfigError("sensor.rate_hz", self.rate_hz, "must be > 0")
+        if self.tau_sigma < 0 or self.dq_sigma < 0:
+            raise ConfigError("sensor.tau_sigma", self.tau_sigma, "must be >= 0")
+        if self.lowpass_hz is not None and not self.lowpass_hz > 0:
+            raise ConfigError("sensor.lowpass_hz", self.lowpass_hz, "must be > 0 or None")
+
+
+@dataclass(frozen=True)
+class WorkcellConfig:
+    held: Part
+    env: Part
+    H_AD: np.ndarray  # grasp (4, 4)
+    H_BC: np.ndarray  # true pose of the environment part (4, 4)
+    H_BD_start: np.ndarray  # pose of D at which the arm starts (solved by IK)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    timestep: float = 0.001  # s: 1 kHz physics and control
+    q_null: np.ndarray = field(default_factory=lambda: IIWA_Q_NULL.copy())  # IK seed
+    table_top_z: float = 0.0  # m, in B
+
+
+class Workcell:
+    """A compiled MuJoCo model of the cell plus the indices the robot needs."""
+
+    def __init__(self, cfg: WorkcellConfig):
+        self.cfg = cfg
+        self.spec = self._build_spec(cfg)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.joint_ids = np.array([m.joint(ARM_PREFIX + j).id for j in IIWA_JOINTS])
+        self.dof_ids = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
+        self.qpos_ids = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
+        self.actuator_ids = np.array([m.actuator(ARM_PREFIX + f"iiwa_motor_{i}").id for i in range(1, 8)])
+        self.tau_max = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
+        self.site_D = m.site("D").id
+        self.held_body = m.body("held").id
+        self.env_body = m.body("env").id
+        self.arm_bodies = self._subtree(m.body(ARM_PREFIX + "iiwa_link_0").id)
+        q0 = self.solve_ik(cfg.H_BD_start, cfg.q_null)
+        self.q_start = q0  # also the controller's null-space posture
+        self.data.qpos[self.qpos_ids] = q0
+        mujoco.mj_forward(m, self.data)
+
+    # -- construction -------------------------------------------------------------
+    @staticmethod
+    def _build_spec(cfg: WorkcellConfig) -> mujoco.MjSpec:
+        spec = mujoco.MjSpec()
+        spec.modelname = "flexasm_workcell"
+        spec.option.timestep = cfg.timestep
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        # Multi-contact CCD (several contacts per face pair) is on by default since MuJoCo 4.
+        spec.visual.global_.offwidth = 1920
+        spec.visual.global_.offheight = 1440
+        wb = spec.worldbody
+        wb.add_light(pos=[0.5, 0, 2.0], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+        wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1], pos=[0, 0, -0.75],
+                    rgba=[0.3, 0.3, 0.35, 1], contype=1, conaffinity=3)
+        # Table in front of the arm; the arm stands on a pedestal flush with the table top.
+        z = cfg.table_top_z
+        wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.45, 0.6, 0.02],
+                    pos=[0.65, 0, z - 0.02], rgba=[0.75, 0.7, 0.6, 1], contype=1, conaffinity=3)
+        wb.add_geom(name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.15, 0.15, 0.02],
+                    pos=[0, 0, z - 0.02], rgba=[0.4, 0.4, 0.4, 1], contype=0, conaffinity=0)
+        arm = mujoco.MjSpec.from_file(iiwa14_path())
+        spec.attach(arm, prefix=ARM_PREFIX, frame=wb.add_frame(pos=[0, 0, z]))
+        flange = spec.body(ARM_PREFIX + "flange")
+        # Held part D, rigidly grasped at H_AD (its body frame is D).
+        held = flange.add_body(name="held", pos=cfg.H_AD[:3, 3], quat=_quat(cfg.H_AD[:3, :3]))
+        set_body_inertial(held, cfg.held)
+        add_part_geoms(spec, held, cfg.held, prefix="held_", contype=1, conaffinity=1, massive=False)
+        held.add_site(name="D", size=[0.003] * 3, rgba=[0, 0, 1, 1])
+        # Environment part C at its true pose (mocap: fixed unless moved by a scenario).
+        env = wb.add_body(name="env", mocap=True, pos=cfg.H_BC[:3, 3], quat=_quat(cfg.H_BC[:3, :3]))
+        add_part_geoms(spec, env, cfg.env, prefix="env_", contype=1, conaffinity=3, massive=False)
+        env.add_site(name="C", size=[0.003] * 3, rgba=[1, 0, 0, 1])
+        env.add_site(name="T", pos=cfg.env.frames["T"][:3, 3], quat=_quat(cfg.env.frames["T"][:3, :3]),
+                     size=[0.003] * 3, rgba=[0, 1, 0, 1])
+        return spec
+
+    def _subtree(self, root: int) -> np.ndarray:
+        m = self.model
+        ids = [b for b in range(m.nbody) if _is_descendant(m, b, root)]
+        return np.array(ids)
+
+    # -- kinematics helpers (simulator side) ---------------------------------------
+    def solve_ik(self, H_BD: np.ndarray, q_seed: np.ndarray, iters: int = 300, tol: float = 1e-8) -> np.ndarray:
+        """Joint angles that put the site D at `H_BD` (damped least squares with a posture task)."""
+        m = self.model
+        d = mujoco.MjData(m)
+        d.mocap_pos[:] = self.data.mocap_pos
+        d.mocap_quat[:] = self.data.mocap_quat
+        q = np.array(q_seed, dtype=float)
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        lo = m.jnt_range[self.joint_ids, 0]
+        hi = m.jnt_range[self.joint_ids, 1]
+        for _ in range(iters):
+            d.qpos[self.qpos_ids] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            R = d.site_xmat[self.site_D].reshape(3, 3)
+            e = np.concatenate([H_BD[:3, 3] - d.site_xpos[self.site_D], se3.log_so3(H_BD[:3, :3] @ R.T)])
+            if np.linalg.norm(e) < tol:
+                break
+            mujoco.mj_jacSite(m, d, jacp, jacr, self.site_D)
+            J = np.vstack([jacp[:, self.dof_ids], jacr[:, self.dof_ids]])
+            JJt = J @ J.T + 1e-6 * np.eye(6)
+            J_pinv = J.T @ np.linalg.inv(JJt)
+            dq = J_pinv @ e + 0.1 * (np.eye(7) - J_pinv @ J) @ (self.cfg.q_null - q)
+            q = np.clip(q + dq, lo, hi)
+        if np.linalg.norm(e) > 1e-5:  # the posture task leaves a residual of about 1e-6
+            raise ConfigError("H_BD_start", np.round(H_BD[:3, 3], 4).tolist(), "is not reachable by the arm")
+        return q
+
+    def H_BD(self) -> np.ndarray:
+        d = self.data
+        return se3.make_pose(d.site_xmat[self.site_D].reshape(3, 3), d.site_xpos[self.site_D])
+
+    def H_BC(self) -> np.ndarray:
+        d = self.data
+        return se3.make_pose(d.xmat[self.env_body].reshape(3, 3), d.xpos[self.env_body])
+
+    def set_H_BC(self, H_BC: np.ndarray) -> None:
+        """Move the environment part (mocap) to a new true pose."""
+        mid = self.model.body_mocapid[self.env_body]
+        self.data.mocap_pos[mid] = H_BC[:3, 3]
+        self.data.mocap_quat[mid] = _quat(H_BC[:3, :3])
+
+
+def _is_descendant(m: mujoco.MjModel, b: int, root: int) -> bool:
+    while b != 0:
+        if b == root:
+            return True
+        b = m.body_parentid[b]
+    return root == 0
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
+    return q

@@ -1,0 +1,85 @@
+"""The simulated workcell: external torques, scripted insertions, the robot boundary."""
+
+import numpy as np
+import pytest
+
+from flexasm.geometry import se3
+from flexasm.robot.interface import ImpedanceCommand, RobotInterface, RobotStatus
+from flexasm.robot.kinematics import RobotModel
+from flexasm.sim.robot import SimRobot
+from flexasm.sim.run import run_scenario
+from flexasm.sim.scenarios import get_scenario
+from flexasm.sim.workcell import SensorConfig, Workcell
+
+QUIET = SensorConfig(tau_sigma=0.0, lowpass_hz=None)
+
+
+def _press_into_contact(name="round-peg", steps=60):
+    """Lower the peg onto the hole's rim (offset sideways) and collect samples in contact."""
+    inst = get_scenario(name).build(offset=np.array([0.004, 0.0, 0.0, 0, 0, 0]), sensor=QUIET)
+    wc = Workcell(inst.workcell)
+    robot = SimRobot(wc, np.random.default_rng(0))
+    H = inst.H_BCbar @ se3.make_pose(se3.euler_zyx_to_matrix(np.deg2rad([0.0, 4.0, 0.0])), np.array([0.0, 0.0, -0.006]))
+    robot.command(ImpedanceCommand(H_BD=H))
+    samples = []
+    for _ in range(steps):
+        m = robot.measure()
+        gt = robot.latest_ground_truth
+        samples.append((m, gt, wc.data.qfrc_constraint[wc.dof_ids].copy()))
+    return robot, wc, samples
+
+
+def test_sim_robot_is_a_robot_interface():
+    wc = Workcell(get_scenario("round-peg").build().workcell)
+    assert isinstance(SimRobot(wc, np.random.default_rng(0)), RobotInterface)
+
+
+def test_tau_ext_matches_contact_wrench_and_mujoco_constraint_forces():
+    robot, wc, samples = _press_into_contact()
+    model = RobotModel.iiwa14()
+    in_contact = [s for s in samples if s[1].contact_force > 5.0]
+    assert len(in_contact) > 10, "the peg never pressed on the rim"
+    for m, gt, qfrc in in_contact:
+        # Oracle 1: J_D^T w_D with our own kinematics and the total contact wrench on the held part.
+        J_D = model.body_jacobian(m.q, robot.H_AD)
+        tau_ref = J_D.T @ gt.wrench_D
+        assert np.linalg.norm(m.tau_ext - tau_ref) <= 0.01 * np.linalg.norm(tau_ref)
+        # Oracle 2: MuJoCo's own constraint forces in joint space (no joint limit is active).
+        assert np.linalg.norm(m.tau_ext - qfrc) <= 0.01 * np.linalg.norm(qfrc)
+
+
+def test_measurements_at_the_configured_rate_and_without_ground_truth():
+    inst = get_scenario("round-peg").build()
+    robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(1))
+    ms = [robot.measure() for _ in range(34)]
+    dt = np.diff([m.t for m in ms])
+    assert np.allclose(dt, 1 / 33, atol=1.1e-3)
+    assert set(vars(ms[0])) == {"t", "q", "dq", "tau_ext", "detections"}
+    # Noise is on: the free-space tau_ext is pure sensor noise of sigma 0.5 Nm.
+    tau = np.array([m.tau_ext for m in ms])
+    assert 0.3 < tau.std() < 0.7
+
+
+def test_force_limit_stops_the_arm_with_a_typed_status():
+    inst = get_scenario("round-peg").build(sensor=QUIET)
+    wc = Workcell(inst.workcell)
+    robot = SimRobot(wc, np.random.default_rng(0))
+    # Drive straight down into the hole's top surface, 3 cm past it, very stiff.
+    H = inst.H_BCbar @ se3.make_pose(np.eye(3), np.array([0.06, 0.0, -0.03]))
+    robot.command(ImpedanceCommand(H_BD=H, stiffness=(20000.0,) * 3 + (300.0,) * 3, max_linear_velocity=0.1))
+    for _ in range(150):
+        robot.measure()
+        if robot.status is not RobotStatus.OK:
+            break
+    assert robot.status in (RobotStatus.FORCE_LIMIT, RobotStatus.TORQUE_LIMIT)
+    assert "beyond" in robot.status_reason
+
+
+@pytest.mark.parametrize("name", ["profile-fixture", "round-peg", "square-peg", "round-in-square"])
+def test_scripted_insertion_from_the_nominal_pose(name):
+    summary, trace = run_scenario(name, seed=0)
+    assert summary.outcome == "completed", summary.reason
+    assert summary.final_position_error_mm < 1.0
+    assert summary.final_rotation_error_deg < 1.0
+    assert summary.inserted
+    assert max(trace.depth_mm) > 50.0
