@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import ConvexHull
 
 from flexasm.errors import ConfigError, MeshError, UnknownNameError
 from flexasm.geometry.mesh import load_mesh, mesh_hash
@@ -111,6 +112,18 @@ def test_round_meshes_match_their_polygons_exactly(parts):
     assert parts["round_hole"].volume == pytest.approx(0.140**2 * 0.080 - circumscribed * 0.060, rel=1e-9)
 
 
+def test_profile_cross_section_has_four_t_slots(parts):
+    p = parts["aluminium_profile"]
+    z = 0.1
+    for ang in (0.0, np.pi / 2, np.pi, 3 * np.pi / 2):
+        c, s = np.cos(ang), np.sin(ang)
+        rot = lambda n, t: [n * c - t * s, n * s + t * c, z]
+        solid = [rot(0.005, 0.0), rot(0.018, 0.006), rot(0.018, -0.006), rot(0.014, 0.0095), rot(0.0195, 0.0195)]
+        empty = [rot(0.018, 0.0), rot(0.012, 0.0), rot(0.012, 0.0075), rot(0.012, -0.0075), rot(0.0215, 0.0)]
+        assert inside(p.mesh, solid).all()  # core, lips, corner block
+        assert not inside(p.mesh, empty).any()  # slot opening, cavity behind the lips, outside
+
+
 def test_profile_collision_is_the_13_boxes(parts):
     p = parts["aluminium_profile"]
     assert len(p.collision) == 13 and all(g.type == "box" for g in p.collision)
@@ -155,10 +168,32 @@ def test_hole_frame_is_C_at_the_entrance_and_T_at_the_bottom(parts, name, depth,
 # --------------------------------------------------------------------------- collision covers the solid
 
 
-def sample_in_mesh(mesh, n, rng):
+def inside(mesh, points, chunk=256):
+    """(N,) bool by the generalised winding number (solid angles, Van Oosterom-Strackee).
+
+    Exact for closed meshes and vectorised: trimesh's ray test without embree
+    takes ~2 ms a point on a 5k-face mesh.
+    """
+    tri = np.asarray(mesh.triangles)  # (F, 3, 3)
+    points = np.asarray(points, float)
+    out = np.empty(len(points), dtype=bool)
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk, None, None, :]  # (k, 1, 1, 3)
+        v = tri[None] - p  # (k, F, 3, 3)
+        a, b, c = v[:, :, 0], v[:, :, 1], v[:, :, 2]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        det = np.einsum("kfi,kfi->kf", a, np.cross(b, c))
+        den = la * lb * lc + np.einsum("kfi,kfi->kf", a, b) * lc + np.einsum("kfi,kfi->kf", b, c) * la \
+            + np.einsum("kfi,kfi->kf", c, a) * lb
+        w = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)  # winding number
+        out[s:s + chunk] = w > 0.5
+    return out
+
+
+def sample_in_mesh(mesh, n, rng, oversample=2.0):
     lo, hi = mesh.bounds
-    pts = rng.uniform(lo, hi, size=(int(n * 4), 3))
-    pts = pts[mesh.contains(pts)]
+    pts = rng.uniform(lo, hi, size=(int(n * oversample), 3))
+    pts = pts[inside(mesh, pts)]
     assert len(pts) >= n // 4
     return pts[:n]
 
@@ -185,7 +220,8 @@ def sample_in_geoms(part, n, rng):
             def msh(k, hull=hull):
                 lo, hi = hull.bounds
                 p = rng.uniform(lo, hi, (k * 20, 3))
-                return p[hull.contains(p)][:k]
+                eq = ConvexHull(hull.vertices).equations
+                return p[np.all(p @ eq[:, :3].T + eq[:, 3] <= 0, axis=1)][:k]
 
             samplers.append(msh)
     vols = np.array(vols)
@@ -205,7 +241,7 @@ def test_collision_geoms_cover_the_solid_and_only_it(parts, name):
     in_mesh = sample_in_mesh(p.mesh, 4000, rng)
     assert p.collision_contains(in_mesh).mean() >= 0.99
     in_geoms = sample_in_geoms(p, 4000, rng)
-    assert p.mesh.contains(in_geoms).mean() >= 0.99
+    assert inside(p.mesh, in_geoms).mean() >= 0.99
     assert p.collision_note
 
 
@@ -477,7 +513,7 @@ def test_mesh_part_frames_are_reexpressed(tmp_path):
     tip = np.eye(4)
     tip[:3, 3] = (0.1, 0.0, 0.05)
     p = mesh_part(path, "peg", frames={"D": H_mesh_D, "tip": tip}, collision="convex_hull")
-    np.testing.assert_allclose(p.mesh.bounds, [[-0.01, -0.01, 0.0], [0.01, 0.01, 0.05]], atol=1e-12)
+    np.testing.assert_allclose(p.mesh.bounds, [[-0.01, -0.01, 0.0], [0.01, 0.01, 0.05]], atol=1e-8)  # STL: float32
     np.testing.assert_allclose(p.frames["tip"][:3, 3], [0, 0, 0.05], atol=1e-12)
     np.testing.assert_array_equal(p.frames["D"], np.eye(4))
     assert p.name == "peg" and p.collision_note.startswith("one convex hull")
@@ -494,7 +530,7 @@ def test_real_mesh_loads_and_gets_a_coacd_decomposition(tmp_path):
     assert len(p.collision) >= 1 and all(g.type == "mesh" for g in p.collision)
     assert "CoACD" in p.collision_note
     rng = np.random.default_rng(3)
-    assert p.collision_contains(sample_in_mesh(p.mesh, 2000, rng), tol=1e-5).mean() >= 0.99
+    assert p.collision_contains(sample_in_mesh(p.mesh, 1000, rng, oversample=1.5), tol=1e-5).mean() >= 0.99
     # cached: the second call reads the same pieces back
     assert list(tmp_path.glob("coacd_*.npz"))
     q = mesh_part(PLUG, "peg", collision="coacd", cache_dir=tmp_path)

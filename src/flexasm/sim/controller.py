@@ -34,15 +34,19 @@ class ControllerConfig:
 class CartesianImpedanceController:
     """Cartesian impedance control of the frame `D` (a site on the held part)."""
 
-    def __init__(self, model: mujoco.MjModel, site_D: int, dof_ids: np.ndarray, q_null: np.ndarray,
-                 config: ControllerConfig = ControllerConfig()):
+    def __init__(self, model: mujoco.MjModel, site_D: int, dof_ids: np.ndarray, qpos_ids: np.ndarray,
+                 q_null: np.ndarray, config: ControllerConfig = ControllerConfig()):
         self.m = model
         self.site = site_D
         self.dofs = np.asarray(dof_ids)
         self.q_null = np.asarray(q_null, dtype=float)
         self.cfg = config
+        self.qpos = np.asarray(qpos_ids)
         self.cmd: ImpedanceCommand | None = None
-        self.H_BD_sp: np.ndarray | None = None  # moving set-point (robot-side trajectory generator)
+        # Moving set-point (the robot's own trajectory generator): position and quaternion.
+        self._p_sp: np.ndarray | None = None
+        self._q_sp: np.ndarray | None = None
+        self._q_tgt: np.ndarray | None = None
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._lambda_diag = np.ones(6)
@@ -51,39 +55,49 @@ class CartesianImpedanceController:
 
     def set_command(self, cmd: ImpedanceCommand) -> None:
         self.cmd = cmd
+        self._q_tgt = _quat(cmd.H_BD[:3, :3])
 
     def hold(self, H_BD: np.ndarray) -> None:
         """Stop the motion: the set-point stays at `H_BD`."""
-        self.H_BD_sp = H_BD.copy()
+        self._p_sp, self._q_sp = H_BD[:3, 3].copy(), _quat(H_BD[:3, :3])
         self.frozen = True
 
     def current_H_BD(self, d: mujoco.MjData) -> np.ndarray:
         return se3.make_pose(d.site_xmat[self.site].reshape(3, 3), d.site_xpos[self.site])
 
-    def _advance_setpoint(self, H_BD: np.ndarray, dt: float) -> None:
-        if self.H_BD_sp is None:
-            self.H_BD_sp = H_BD.copy()
+    @property
+    def H_BD_setpoint(self) -> np.ndarray | None:
+        if self._p_sp is None:
+            return None
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, self._q_sp)
+        return se3.make_pose(R.reshape(3, 3), self._p_sp)
+
+    def _advance_setpoint(self, p: np.ndarray, q: np.ndarray, dt: float) -> None:
+        """Move the set-point towards the target at the command's maximal velocities (quaternions: fast)."""
+        if self._p_sp is None:
+            self._p_sp, self._q_sp = p.copy(), q.copy()
         if self.frozen or self.cmd is None:
             return
-        H_tgt = self.cmd.H_BD
-        dp = H_tgt[:3, 3] - self.H_BD_sp[:3, 3]
-        dr = se3.log_so3(H_tgt[:3, :3] @ self.H_BD_sp[:3, :3].T)  # rotation still to go, in B
-        # One step of a constant-speed profile; both parts arrive together.
-        s_lin = np.linalg.norm(dp) / (self.cmd.max_linear_velocity * dt)
-        s_ang = np.linalg.norm(dr) / (self.cmd.max_angular_velocity * dt)
-        s = max(s_lin, s_ang, 1.0)
-        self.H_BD_sp[:3, 3] += dp / s
-        self.H_BD_sp[:3, :3] = se3.exp_so3(dr / s) @ self.H_BD_sp[:3, :3]
+        dp = self.cmd.H_BD[:3, 3] - self._p_sp
+        dr = np.zeros(3)
+        mujoco.mju_subQuat(dr, self._q_tgt, self._q_sp)  # rotation still to go, in set-point coordinates
+        # One step of a constant-speed profile; translation and rotation arrive together.
+        s = max(np.sqrt(dp @ dp) / (self.cmd.max_linear_velocity * dt),
+                np.sqrt(dr @ dr) / (self.cmd.max_angular_velocity * dt), 1.0)
+        self._p_sp += dp / s
+        mujoco.mju_quatIntegrate(self._q_sp, dr, 1.0 / s)
 
     def torque(self, d: mujoco.MjData, t: float) -> np.ndarray:
         """Joint torques for the arm's dofs; call after `mj_step1` (kinematics and bias forces are fresh)."""
         m, dofs = self.m, self.dofs
-        H_BD = self.current_H_BD(d)
-        self._advance_setpoint(H_BD, m.opt.timestep)
+        p = d.site_xpos[self.site]
+        R = d.site_xmat[self.site].reshape(3, 3)
+        q_cur = _quat(R)
+        self._advance_setpoint(p, q_cur, m.opt.timestep)
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site)
         J = np.vstack([self._jacp[:, dofs], self._jacr[:, dofs]])  # (6, n) linear-first, in B
         dq = d.qvel[dofs]
-        R = H_BD[:3, :3]
         if self._steps % self.cfg.inertia_update_every == 0:
             self._update_task_inertia(d, J, R)
         self._steps += 1
@@ -95,17 +109,17 @@ class CartesianImpedanceController:
             zeta = cmd.damping_ratio
             w_osc = cmd.oscillation.wrench(t)
         # Errors in D's coordinates (the task frame of Pub. 4 Table 1).
-        e_p = R.T @ (self.H_BD_sp[:3, 3] - H_BD[:3, 3])
-        e_r = se3.log_so3(R.T @ self.H_BD_sp[:3, :3])
+        e = np.zeros(6)
+        e[:3] = R.T @ (self._p_sp - p)
+        mujoco.mju_subQuat(e[3:], self._q_sp, q_cur)  # R_sp = R exp([e_r]): e_r in D
         v_B = J @ dq
         v_D = np.concatenate([R.T @ v_B[:3], R.T @ v_B[3:]])
         damping = 2.0 * zeta * np.sqrt(stiffness * self._lambda_diag)
-        w_D = stiffness * np.concatenate([e_p, e_r]) - damping * v_D + w_osc
+        w_D = stiffness * e - damping * v_D + w_osc
         w_B = np.concatenate([R @ w_D[:3], R @ w_D[3:]])
         tau = J.T @ w_B + d.qfrc_bias[dofs]
         # Posture task in the dynamically consistent null space (N^T = I - J^T Jbar^T).
-        q = d.qpos[dofs]
-        tau0 = self.cfg.nullspace_stiffness * (self.q_null - q) - self.cfg.nullspace_damping * dq
+        tau0 = self.cfg.nullspace_stiffness * (self.q_null - d.qpos[self.qpos]) - self.cfg.nullspace_damping * dq
         tau += tau0 - J.T @ (self._Jbar.T @ tau0)
         return tau
 
@@ -123,3 +137,9 @@ class CartesianImpedanceController:
         Ad[:3, :3] = R
         Ad[3:, 3:] = R
         self._lambda_diag = np.clip(np.diag(Ad.T @ Lambda @ Ad), 1e-3, None)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
+    return q

@@ -148,14 +148,13 @@ def add_part_geoms(
                   friction=list(friction), solref=list(solref), solimp=list(solimp), margin=margin, gap=0.0,
                   density=0.0, group=collision_group, rgba=list(collision_rgba))
         if g.type == "box":
-            geom = body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(g.size), **kw)
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(g.size), **kw)
         elif g.type == "cylinder":
-            geom = body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.size[0], g.size[1], 0.0], **kw)
-        else:
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.size[0], g.size[1], 0.0], **kw)
+        else:  # convex mesh: MuJoCo takes the hull of the vertices; it recentres the mesh and offsets the geom
             mesh = spec.add_mesh(name=f"{name}_mesh", uservert=np.asarray(g.vertices, float).flatten())
             mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # massless anyway; never "volume too small"
-            geom = body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", **kw)
-        del geom
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", **kw)
         names.append(name)
     vname = f"{base}/visual"
     vmesh = spec.add_mesh(name=f"{vname}_mesh", uservert=np.asarray(part.mesh.vertices, float).flatten(),

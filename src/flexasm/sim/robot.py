@@ -25,6 +25,16 @@ from flexasm.sim.controller import CartesianImpedanceController
 from flexasm.sim.workcell import Workcell
 
 
+_CONTACT_TYPES = np.array([int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
+                           int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
+                           int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross costs ~20 us per call on 3-vectors; this is called at 1 kHz.
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 @dataclass(frozen=True)
 class GroundTruth:
     """What only the simulator knows, at one measurement time."""
@@ -48,17 +58,16 @@ class SimRobot:
         self.on_sample = on_sample
         cfg = workcell.cfg
         self.sensor = cfg.sensor
-        self.ctrl = CartesianImpedanceController(self.m, workcell.site_D, workcell.dof_ids, workcell.q_start,
+        self.ctrl = CartesianImpedanceController(self.m, workcell.site_D, workcell.dof_ids, workcell.qpos_ids,
+                                                 workcell.q_start,
                                                  cfg.controller)
         self._status = RobotStatus.OK
         self.status_reason = ""
         self._sample_period = 1.0 / self.sensor.rate_hz
         self._next_sample = 0.0
         self._tau_lp: np.ndarray | None = None
-        self._jacp = np.zeros((3, self.m.nv))
-        self._jacr = np.zeros((3, self.m.nv))
-        self._arm_body = np.zeros(self.m.nbody, dtype=bool)
-        self._arm_body[workcell.arm_bodies] = True
+        self._qfrc = np.zeros(self.m.nv)
+        self._held_root = self.m.body_rootid[workcell.held_body]
         self.max_contact_force = 0.0
         self.latest_ground_truth: GroundTruth | None = None
         n = len(workcell.dof_ids)
@@ -125,44 +134,20 @@ class SimRobot:
         self.ctrl.hold(self.ctrl.current_H_BD(self.d))
 
     def _external_torque(self):
-        """tau_ext = sum_c J_c^T f_c over contacts on arm bodies; and the wrench on the held part in D."""
+        """tau_ext = sum_c J_c^T f_c over the contacts (the arm's dofs of J^T f over the contact rows),
+        and the total contact wrench on the held part, (f, m) in D about D."""
         m, d, wc = self.m, self.d, self.wc
-        n = len(wc.dof_ids)
-        tau = np.zeros(n)
+        contact_rows = np.isin(d.efc_type, _CONTACT_TYPES)
+        mujoco.mj_mulJacTVec(m, d, self._qfrc, np.where(contact_rows, d.efc_force, 0.0))
+        tau = self._qfrc[wc.dof_ids].copy()
+        # cfrc_ext: (torque, force) on the body about the subtree com of its root body.
+        mujoco.mj_rnePostConstraint(m, d)
+        c = d.cfrc_ext[wc.held_body]
+        f = c[3:]
         x_D = d.site_xpos[wc.site_D]
         R_BD = d.site_xmat[wc.site_D].reshape(3, 3)
-        f_D = np.zeros(3)
-        m_D = np.zeros(3)
-        c6 = np.zeros(6)
-        # Accumulate per body the wrench about the body origin, then one Jacobian per body.
-        per_body: dict[int, np.ndarray] = {}
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if con.efc_address < 0:
-                continue
-            b1 = m.geom_bodyid[con.geom1]
-            b2 = m.geom_bodyid[con.geom2]
-            on1, on2 = self._arm_body[b1], self._arm_body[b2]
-            if on1 == on2:
-                continue
-            mujoco.mj_contactForce(m, d, i, c6)
-            frame = con.frame.reshape(3, 3)  # rows: normal, tangent1, tangent2 (normal points geom1 -> geom2)
-            f = frame.T @ c6[:3]  # force on geom2, in B
-            tq = frame.T @ c6[3:]
-            if on1:
-                f, tq, b = -f, -tq, b1
-            else:
-                b = b2
-            w = per_body.setdefault(b, np.zeros(6))
-            w[:3] += f
-            w[3:] += tq + np.cross(con.pos - d.xpos[b], f)
-            if b == wc.held_body:
-                f_D += f
-                m_D += tq + np.cross(con.pos - x_D, f)
-        for b, w in per_body.items():
-            mujoco.mj_jac(m, d, self._jacp, self._jacr, d.xpos[b], b)
-            tau += self._jacp[:, wc.dof_ids].T @ w[:3] + self._jacr[:, wc.dof_ids].T @ w[3:]
-        w_D = np.concatenate([R_BD.T @ f_D, R_BD.T @ m_D])
+        m_D = c[:3] + _cross(d.subtree_com[self._held_root] - x_D, f)
+        w_D = np.concatenate([R_BD.T @ f, R_BD.T @ m_D])
         return tau, w_D
 
     def _sample(self, t, q, dq, tau_true, w_D) -> Measurement:

@@ -32,8 +32,8 @@ def render_frames(wc: Workcell, n: int, width: int, height: int, dt: float = 0.1
             f"offscreen rendering unavailable with MUJOCO_GL={backend} ({type(e).__name__}: {e}); "
             "on Debian install it with `apt-get install libosmesa6` and set MUJOCO_GL=osmesa") from None
     cam = mujoco.MjvCamera()
-    cam.lookat[:] = wc.H_BC()[:3, 3] + np.array([0.0, 0.0, 0.05])
-    cam.distance, cam.azimuth, cam.elevation = 1.2, 150.0, -25.0
+    cam.lookat[:] = 0.5 * wc.H_BC()[:3, 3] + np.array([0.0, 0.0, 0.25])  # between the arm and the part
+    cam.distance, cam.azimuth, cam.elevation = 1.6, 135.0, -20.0
     frames = []
     steps = max(1, int(round(dt / wc.model.opt.timestep)))
     try:

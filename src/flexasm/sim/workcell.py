@@ -84,7 +84,6 @@ class Workcell:
         self.site_D = m.site("D").id
         self.held_body = m.body("held").id
         self.env_body = m.body("env").id
-        self.arm_bodies = self._subtree(m.body(ARM_PREFIX + "iiwa_link_0").id)
         q0 = self.solve_ik(cfg.H_BD_start, cfg.q_null)
         self.q_start = q0  # also the controller's null-space posture
         self.data.qpos[self.qpos_ids] = q0
@@ -126,11 +125,6 @@ class Workcell:
         env.add_site(name="T", pos=cfg.env.frames["T"][:3, 3], quat=_quat(cfg.env.frames["T"][:3, :3]),
                      size=[0.003] * 3, rgba=[0, 1, 0, 1])
         return spec
-
-    def _subtree(self, root: int) -> np.ndarray:
-        m = self.model
-        ids = [b for b in range(m.nbody) if _is_descendant(m, b, root)]
-        return np.array(ids)
 
     # -- kinematics helpers (simulator side) ---------------------------------------
     def solve_ik(self, H_BD: np.ndarray, q_seed: np.ndarray, iters: int = 300, tol: float = 1e-8) -> np.ndarray:
@@ -174,14 +168,6 @@ class Workcell:
         mid = self.model.body_mocapid[self.env_body]
         self.data.mocap_pos[mid] = H_BC[:3, 3]
         self.data.mocap_quat[mid] = _quat(H_BC[:3, :3])
-
-
-def _is_descendant(m: mujoco.MjModel, b: int, root: int) -> bool:
-    while b != 0:
-        if b == root:
-            return True
-        b = m.body_parentid[b]
-    return root == 0
 
 
 def _quat(R: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@
   <default>
     <default class="iiwa">
       <joint type="hinge" axis="0 0 1" damping="0.5" armature="0.1"/>
-      <geom type="capsule" contype="2" conaffinity="0" group="3" rgba="1 0.42 0.04 1" density="0"/>
+      <geom type="capsule" contype="2" conaffinity="0" group="0" rgba="1 0.42 0.04 1" density="0"/>
       <motor ctrllimited="true"/>
     </default>
   </default>
