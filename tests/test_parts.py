@@ -524,6 +524,7 @@ def test_mesh_part_frames_are_reexpressed(tmp_path):
 
 @pytest.mark.skipif(not PLUG.exists(), reason="shared data folder absent")
 def test_real_mesh_loads_and_gets_a_coacd_decomposition(tmp_path):
+    pytest.importorskip("coacd")
     p = mesh_part(PLUG, "peg", collision="coacd", cache_dir=tmp_path)
     assert p.mesh.is_watertight and p.name == "asset_plug"
     assert 0.05 < np.linalg.norm(p.mesh.extents) < 0.1  # metres: a 7 x 7 x 75 mm plug

@@ -151,7 +151,8 @@ def main() -> None:
     try:
         app(standalone_mode=False)
     except FlexasmError as e:
-        err.print(f"error: {e}", markup=False, highlight=False)
+        # One line, unwrapped, whatever the terminal width.
+        sys.stderr.write(f"error: {' '.join(str(e).split())}\n")
         sys.exit(2)
     except (typer.Abort, KeyboardInterrupt):
         err.print("aborted")

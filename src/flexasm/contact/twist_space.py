@@ -39,10 +39,13 @@ distance of the points from their centroid),
 ``N`` is invertible, so it changes no span, only the conditioning. Under a rigid
 motion of the whole set ``w_i' -> diag(R, R) w_i'`` (orthogonal) and under a
 change of unit ``p -> s p`` the normalised wrenches do not change at all, so the
-singular values, hence the rank, are exactly invariant to both. A singular value
-``s_j`` counts if ``s_j > tol * s_max``. Points that coincide (``L`` at rounding
-level of the centroid's magnitude, e.g. a single contact) are treated as one
-point: their moments about the centroid are set to zero.
+singular values, hence the rank, are invariant to both (up to rounding). A
+singular value ``s_j`` counts if ``s_j > tol * s_max``. Points that coincide
+are treated as one point (their moments about the centroid are set to zero):
+that is when their spread ``L`` is so small that the rounding noise of the
+normalised moments, about ``eps * max|p_i| / L``, would come within a factor 64
+of ``tol`` (for ``tol = 1e-6``: ``L < 1.4e-8 max|p_i|``, some 10 nm for points a
+metre from the origin). A single contact is such a set.
 
 The bases are then mapped back to the caller's coordinates and orthonormalised
 there (Euclidean metric of the given coordinates): the wrench basis is an
@@ -78,9 +81,9 @@ DEFAULT_TOL = 1e-6  # relative to the largest normalised singular value (see mod
 
 # A normal shorter than this has no direction; normals are dimensionless.
 _MIN_NORMAL_NORM = 1e-12
-# Points whose RMS spread is below this fraction of their centroid's distance
-# from the origin differ only by rounding: they are one point.
-_COINCIDENT_RTOL = 1e-12
+# Rounding noise in the normalised moments is about eps * max|p_i| / L; points
+# whose spread L would make that noise reach ``tol / _NOISE_MARGIN`` are one point.
+_NOISE_MARGIN = 64.0
 
 
 @dataclass(frozen=True)
@@ -147,12 +150,13 @@ def _check_tol(tol: float) -> float:
     return tol
 
 
-def _normaliser(P: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+def _normaliser(P: np.ndarray, tol: float) -> tuple[np.ndarray, float, np.ndarray]:
     """Centroid ``c``, length scale ``L`` and the wrench map ``N (6, 6)`` of the module doc."""
     c = P.mean(axis=0)
     d = P - c
     L = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
-    if L <= _COINCIDENT_RTOL * float(np.linalg.norm(c)) or L == 0.0:
+    noise_floor = _NOISE_MARGIN * np.finfo(float).eps * float(np.max(np.abs(P))) / tol
+    if L <= noise_floor or L == 0.0:
         L = 0.0  # coincident points: moments about c are zero
     Nw = np.eye(6)
     s = 1.0 / L if L > 0.0 else 1.0
@@ -220,9 +224,9 @@ def contact_spaces(points, normals, tol: float = DEFAULT_TOL) -> ContactSpaces:
             length_scale=0.0,
             centroid=np.zeros(3),
         )
-    c, L, Nw = _normaliser(P)
+    c, L, Nw = _normaliser(P, tol)
     if L > 0.0:
-        W_n = np.concatenate([N, np.cross(P - c, N) / L], axis=1).T  # (6, K) = Nw @ W_raw
+        W_n = np.concatenate([N, np.cross(P - c, N) / L], axis=1).T  # (6, K) = Nw @ contact_wrenches(P, N)
     else:
         W_n = np.concatenate([N, np.zeros_like(N)], axis=1).T
     U, s, _ = np.linalg.svd(W_n, full_matrices=True)  # U (6, 6), s (min(6, K),)

@@ -508,7 +508,11 @@ def convex_decomposition(mesh: trimesh.Trimesh, threshold: float = 0.05, seed: i
         if cache.exists():
             with np.load(cache) as z:
                 return [z[k] for k in sorted(z.files, key=lambda k: int(k[1:]))]
-    import coacd
+    try:
+        import coacd
+    except ImportError:
+        raise ConfigError("collision", "coacd", "CoACD is not installed (pip install coacd); "
+                          "use collision='convex_hull'") from None
 
     coacd.set_log_level("error")
     pieces = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)),

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flexasm.errors import InputFileError
 from flexasm.robot.log_import import import_log
 from flexasm.robot.recording import Recording, RecordingMeta
 from flexasm.sim.run import iiwa_robot_info, recording_meta
@@ -15,13 +16,16 @@ from flexasm.sim.scenarios import get_scenario
 def import_robot_log(source: Path, out: Path, scenario: str | None = None, topic: str = "/joint_states",
                      overwrite: bool = False) -> int:
     """Convert a CSV or ROS 2 bag of an iiwa into a recording; returns the number of measurements."""
+    if not Path(source).exists():
+        raise InputFileError(source, "no such file or folder")
     if scenario is not None:
         meta = recording_meta(get_scenario(scenario).build(), seed=None)
     else:
         meta = RecordingMeta(
             scenario="imported log (no scenario given)",
             robot=iiwa_robot_info(),
-            parts={}, H_AD=np.eye(4), H_BCbar=np.eye(4), seed=None)
+            parts={"held": {"name": "unknown"}, "environment": {"name": "unknown"}},
+            H_AD=np.eye(4), H_BCbar=np.eye(4), seed=None)
     options = {"overwrite": overwrite}
     if Path(source).suffix.lower() != ".csv":
         options["topic"] = topic
