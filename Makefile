@@ -8,7 +8,7 @@ export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 
-.PHONY: all venv demo test lint clean
+.PHONY: all venv demo test lint clean render-deps
 
 all: test
 
@@ -33,3 +33,7 @@ test: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .cache out
+
+# Offscreen rendering for `flexasm sim view` on machines without a display (Debian).
+render-deps:
+	@ldconfig -p | grep -q libOSMesa || { apt-get update -qq && apt-get install -y -qq libosmesa6; }

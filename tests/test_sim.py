@@ -83,3 +83,15 @@ def test_scripted_insertion_from_the_nominal_pose(name):
     assert summary.final_rotation_error_deg < 1.0
     assert summary.inserted
     assert max(trace.depth_mm) > 50.0
+
+
+def test_an_arm_given_as_urdf_runs_the_same_insertion():
+    """Any URDF/MJCF arm: the iiwa as a URDF (no actuators, no armature in the file)."""
+    from pathlib import Path
+
+    from flexasm.sim.workcell import ArmConfig
+
+    urdf = Path(__file__).parent / "data" / "lbr_iiwa.urdf"
+    arm = ArmConfig(path=str(urdf), base_body="lbr_iiwa_link_0", flange_body="lbr_iiwa_link_7")
+    summary, _ = run_scenario("round-in-square", arm=arm)
+    assert summary.inserted, summary

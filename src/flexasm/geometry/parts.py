@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import functools
 import math
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import MappingProxyType
 from typing import Callable, Literal, Mapping
 

@@ -9,8 +9,9 @@ import numpy as np
 from flexasm.errors import InputFileError
 from flexasm.robot.log_import import import_log
 from flexasm.robot.recording import Recording, RecordingMeta
-from flexasm.sim.run import iiwa_robot_info, recording_meta
+from flexasm.sim.run import recording_meta, robot_info
 from flexasm.sim.scenarios import get_scenario
+from flexasm.sim.workcell import ArmConfig
 
 
 def import_robot_log(source: Path, out: Path, scenario: str | None = None, topic: str = "/joint_states",
@@ -23,7 +24,7 @@ def import_robot_log(source: Path, out: Path, scenario: str | None = None, topic
     else:
         meta = RecordingMeta(
             scenario="imported log (no scenario given)",
-            robot=iiwa_robot_info(),
+            robot=robot_info(ArmConfig()),
             parts={"held": {"name": "unknown"}, "environment": {"name": "unknown"}},
             H_AD=np.eye(4), H_BCbar=np.eye(4), seed=None)
     options = {"overwrite": overwrite}

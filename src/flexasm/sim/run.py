@@ -17,7 +17,7 @@ from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
 from flexasm.sim.robot import GroundTruth, SimRobot
 from flexasm.sim.scenarios import ScenarioInstance, get_scenario
-from flexasm.sim.workcell import IIWA_JOINTS, SensorConfig, Workcell, iiwa14_path
+from flexasm.sim.workcell import ArmConfig, SensorConfig, Workcell
 from flexasm.skills.scripted import InsertionOutcome, ScriptedInsertionConfig, run_scripted_insertion
 
 # Success criterion of the foundation issue: D within 1 mm and 1 deg of T.
@@ -63,10 +63,11 @@ def pose_error(H_BC: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> tuple[fl
 
 def run_scenario(name: str, offset_mm_deg=(0, 0, 0, 0, 0, 0), seed: int = 0, record: Path | None = None,
                  sensor: SensorConfig | None = None, config: ScriptedInsertionConfig = ScriptedInsertionConfig(),
-                 progress: Callable[[int, int, Measurement], None] | None = None) -> tuple[RunSummary, Trace]:
+                 progress: Callable[[int, int, Measurement], None] | None = None,
+                 arm: ArmConfig | None = None) -> tuple[RunSummary, Trace]:
     off = np.asarray(offset_mm_deg, dtype=float)
     x = np.concatenate([off[:3] * 1e-3, np.deg2rad(off[3:])])
-    inst = get_scenario(name).build(offset=x, sensor=sensor)
+    inst = get_scenario(name).build(offset=x, sensor=sensor, arm=arm)
     wc = Workcell(inst.workcell)
     rng = np.random.default_rng(seed)
     trace = Trace([], [], [])
@@ -112,9 +113,11 @@ def _open_writer(directory: Path, inst: ScenarioInstance, seed: int):
     return RecordingWriter(directory, recording_meta(inst, seed), overwrite=True)
 
 
-def iiwa_robot_info() -> dict:
-    return {"name": "kuka_iiwa14", "n_joints": len(IIWA_JOINTS), "joint_names": list(IIWA_JOINTS),
-            "model_file": Path(iiwa14_path()).name}
+def robot_info(arm: ArmConfig) -> dict:
+    """The `robot` field of a recording's sidecar for this arm."""
+    names = arm.robot_model().joint_names
+    return {"name": Path(arm.path).stem, "n_joints": len(names), "joint_names": list(names),
+            "model_file": Path(arm.path).name}
 
 
 def recording_meta(inst: ScenarioInstance, seed: int | None):
@@ -125,7 +128,7 @@ def recording_meta(inst: ScenarioInstance, seed: int | None):
     s = wc.sensor
     return RecordingMeta(
         scenario=inst.scenario.name,
-        robot=iiwa_robot_info(),
+        robot=robot_info(wc.arm),
         parts={"held": {"name": wc.held.name, "generator": f"flexasm.geometry.parts:{wc.held.name}",
                         "mesh_sha256": wc.held.mesh_hash},
                "environment": {"name": wc.env.name, "generator": f"flexasm.geometry.parts:{wc.env.name}",

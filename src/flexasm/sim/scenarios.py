@@ -16,7 +16,7 @@ from flexasm.errors import UnknownNameError
 from flexasm.geometry import parts, se3
 from flexasm.geometry.parts import Part
 from flexasm.motion.path import ObjectCentricPath, tilt_and_align_path
-from flexasm.sim.workcell import SensorConfig, WorkcellConfig
+from flexasm.sim.workcell import ArmConfig, SensorConfig, WorkcellConfig
 
 # Where the environment part stands on the table, in B (m); flexasm's choice, well inside the iiwa's reach.
 TABLE_XY = (0.60, 0.0)
@@ -31,7 +31,8 @@ class Scenario:
     twist: bool = True  # keep the +-3 deg turns of T-bar
     sensor: SensorConfig = field(default_factory=SensorConfig)
 
-    def build(self, offset: np.ndarray | None = None, sensor: SensorConfig | None = None) -> "ScenarioInstance":
+    def build(self, offset: np.ndarray | None = None, sensor: SensorConfig | None = None,
+              arm: ArmConfig | None = None) -> "ScenarioInstance":
         held, env = self.held(), self.env()
         depth = -env.frames["T"][2, 3]
         path = tilt_and_align_path(depth, twist=self.twist)
@@ -45,7 +46,7 @@ class Scenario:
         H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, length]))
         H_BD_start = H_BCbar @ path.H_CD[0]
         wc = WorkcellConfig(held=held, env=env, H_AD=H_AD, H_BC=H_BC, H_BD_start=H_BD_start,
-                            sensor=sensor or self.sensor)
+                            sensor=sensor or self.sensor, arm=arm or ArmConfig())
         return ScenarioInstance(self, wc, H_BCbar, x, path)
 
 

@@ -13,25 +13,40 @@ held part, and the held part touches the environment.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib import resources
-
 import mujoco
 import numpy as np
 
 from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.geometry.parts import Part
+from flexasm.robot.kinematics import RobotModel, iiwa14_path
 from flexasm.sim.controller import ControllerConfig
 from flexasm.sim.part_geoms import add_part_geoms, set_body_inertial
 
 ARM_PREFIX = "arm/"
 IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
-# Elbow-up posture used as IK seed and null-space target (rad); flexasm's choice.
-IIWA_Q_NULL = np.array([0.0, 0.5, 0.0, -1.4, 0.0, 1.2, 0.0])
+# Elbow-up posture used as IK seed (rad); flexasm's choice.
+IIWA_Q_SEED = (0.0, 0.5, 0.0, -1.4, 0.0, 1.2, 0.0)
 
 
-def iiwa14_path() -> str:
-    return str(resources.files("flexasm.robot") / "models" / "iiwa14.xml")
+@dataclass(frozen=True)
+class ArmConfig:
+    """Which arm: any MJCF or URDF serial arm (the chain from `base_body` to `flange_body`).
+
+    Joints without an actuator get a torque motor limited to the joint's effort
+    limit. URDFs carry no rotor inertia; joints with zero armature get
+    `default_armature`, without which stiff Cartesian gains are unstable at 1 kHz.
+    """
+
+    path: str = field(default_factory=lambda: str(iiwa14_path()))
+    base_body: str | None = "iiwa_link_0"
+    flange_body: str | None = "flange"
+    q_seed: tuple[float, ...] | None = IIWA_Q_SEED  # None: the middle of the joint ranges
+    default_armature: float = 0.05  # kg m^2, plausible reflected rotor inertia; flexasm's choice
+    default_torque_limit: float = 100.0  # Nm, where the file gives none
+
+    def robot_model(self) -> RobotModel:
+        return RobotModel.from_file(self.path, self.base_body, self.flange_body)
 
 
 @dataclass(frozen=True)
@@ -63,7 +78,7 @@ class WorkcellConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     timestep: float = 0.001  # s: 1 kHz physics and control
-    q_null: np.ndarray = field(default_factory=lambda: IIWA_Q_NULL.copy())  # IK seed
+    arm: ArmConfig = field(default_factory=ArmConfig)
     table_top_z: float = 0.0  # m, in B
 
 
@@ -72,26 +87,30 @@ class Workcell:
 
     def __init__(self, cfg: WorkcellConfig):
         self.cfg = cfg
-        self.spec = self._build_spec(cfg)
+        self.robot_model = cfg.arm.robot_model()
+        self.joint_names = self.robot_model.joint_names
+        self.spec = self._build_spec(cfg, self.robot_model)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self.joint_ids = np.array([m.joint(ARM_PREFIX + j).id for j in IIWA_JOINTS])
+        self.joint_ids = np.array([m.joint(ARM_PREFIX + j).id for j in self.joint_names])
         self.dof_ids = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
         self.qpos_ids = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
-        self.actuator_ids = np.array([m.actuator(ARM_PREFIX + f"iiwa_motor_{i}").id for i in range(1, 8)])
-        self.tau_max = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
+        self.actuator_ids = np.array([_actuator_of(m, j) for j in self.joint_ids])
+        self.tau_max = np.abs(m.actuator_ctrlrange[self.actuator_ids]).min(axis=1)
         self.site_D = m.site("D").id
         self.held_body = m.body("held").id
         self.env_body = m.body("env").id
-        q0 = self.solve_ik(cfg.H_BD_start, cfg.q_null)
+        lo, hi = m.jnt_range[self.joint_ids].T
+        seed = 0.5 * (lo + hi) if cfg.arm.q_seed is None else np.asarray(cfg.arm.q_seed, dtype=float)
+        q0 = self.solve_ik(cfg.H_BD_start, seed)
         self.q_start = q0  # also the controller's null-space posture
         self.data.qpos[self.qpos_ids] = q0
         mujoco.mj_forward(m, self.data)
 
     # -- construction -------------------------------------------------------------
     @staticmethod
-    def _build_spec(cfg: WorkcellConfig) -> mujoco.MjSpec:
+    def _build_spec(cfg: WorkcellConfig, robot: RobotModel) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
         spec.modelname = "flexasm_workcell"
         spec.option.timestep = cfg.timestep
@@ -110,9 +129,9 @@ class Workcell:
                     pos=[0.65, 0, z - 0.02], rgba=[0.75, 0.7, 0.6, 1], contype=1, conaffinity=3)
         wb.add_geom(name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.15, 0.15, 0.02],
                     pos=[0, 0, z - 0.02], rgba=[0.4, 0.4, 0.4, 1], contype=0, conaffinity=0)
-        arm = mujoco.MjSpec.from_file(iiwa14_path())
+        arm = _arm_spec(cfg.arm, robot)
         spec.attach(arm, prefix=ARM_PREFIX, frame=wb.add_frame(pos=[0, 0, z]))
-        flange = spec.body(ARM_PREFIX + "flange")
+        flange = spec.body(ARM_PREFIX + robot.flange_body)
         # Held part D, rigidly grasped at H_AD (its body frame is D).
         held = flange.add_body(name="held", pos=cfg.H_AD[:3, 3], quat=_quat(cfg.H_AD[:3, :3]))
         set_body_inertial(held, cfg.held)
@@ -149,7 +168,7 @@ class Workcell:
             J = np.vstack([jacp[:, self.dof_ids], jacr[:, self.dof_ids]])
             JJt = J @ J.T + 1e-6 * np.eye(6)
             J_pinv = J.T @ np.linalg.inv(JJt)
-            dq = J_pinv @ e + 0.1 * (np.eye(7) - J_pinv @ J) @ (self.cfg.q_null - q)
+            dq = J_pinv @ e + 0.1 * (np.eye(len(q)) - J_pinv @ J) @ (q_seed - q)
             q = np.clip(q + dq, lo, hi)
         if np.linalg.norm(e) > 1e-5:  # the posture task leaves a residual of about 1e-6
             raise ConfigError("H_BD_start", np.round(H_BD[:3, 3], 4).tolist(), "is not reachable by the arm")
@@ -168,6 +187,28 @@ class Workcell:
         mid = self.model.body_mocapid[self.env_body]
         self.data.mocap_pos[mid] = H_BC[:3, 3]
         self.data.mocap_quat[mid] = _quat(H_BC[:3, :3])
+
+
+def _arm_spec(arm: ArmConfig, robot: RobotModel) -> mujoco.MjSpec:
+    """The arm's MjSpec with a torque motor on every chain joint and non-zero armature."""
+    spec = mujoco.MjSpec.from_file(arm.path)
+    driven = {a.target for a in spec.actuators if a.trntype == mujoco.mjtTrn.mjTRN_JOINT}
+    for name, tau in zip(robot.joint_names, robot.tau_max):
+        joint = spec.joint(name)
+        if joint.armature == 0.0:
+            joint.armature = arm.default_armature
+        if name not in driven:
+            lim = float(tau) if np.isfinite(tau) else arm.default_torque_limit
+            spec.add_actuator(name=f"{name}_motor", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                              ctrllimited=True, ctrlrange=[-lim, lim])
+    return spec
+
+
+def _actuator_of(m: mujoco.MjModel, joint_id: int) -> int:
+    for a in range(m.nu):
+        if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == joint_id:
+            return a
+    raise ConfigError("arm", m.joint(joint_id).name, "has no actuator")  # pragma: no cover - _arm_spec adds one
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
