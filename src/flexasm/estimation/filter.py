@@ -1,0 +1,108 @@
+"""The bootstrap particle filter (dissertation Alg. 1), with log-weights.
+
+The stepper knows only two protocols, named after the maths (as in
+`nchopin/particles`): a propagation model `propagate(X, measurement, rng) -> X`
+and a likelihood `log_likelihood(X, measurement) -> (N,)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.robot.interface import Measurement
+
+
+class Propagation(Protocol):
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray: ...
+
+
+class Likelihood(Protocol):
+    def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray: ...
+
+
+def systematic_resample(log_w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the resampled particles: one uniform offset, N evenly spaced pointers (Hol et al. 2006)."""
+    n = len(log_w)
+    w = np.exp(log_w - log_w.max())
+    c = np.cumsum(w)
+    c /= c[-1]
+    u = (rng.random() + np.arange(n)) / n
+    return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
+
+
+def normalise(log_w: np.ndarray) -> np.ndarray:
+    """Log-weights that sum (in linear space) to one; -inf everywhere is an error."""
+    m = np.max(log_w)
+    if not np.isfinite(m):
+        raise FloatingPointError("all particle weights are zero or NaN")
+    return log_w - (m + np.log(np.sum(np.exp(log_w - m))))
+
+
+@dataclass(frozen=True)
+class StepDiagnostics:
+    t: float
+    ess: float  # effective sample size before resampling, 1 / sum w^2
+    spread: np.ndarray  # (d,) weighted standard deviation per state variable
+    max_log_likelihood: float
+    resampled: bool
+
+
+@dataclass
+class ParticleFilter:
+    """Particles `X (N, d)` with log-weights; `step(measurement)` is one cycle of Alg. 1."""
+
+    X: np.ndarray
+    propagation: Propagation
+    likelihood: Likelihood
+    rng: np.random.Generator
+    ess_threshold: float = 1.0  # resample when ESS < threshold * N; 1.0: every step (the dissertation's choice)
+    log_w: np.ndarray = field(default=None)
+    n_skipped: int = 0  # measurements skipped because they were not finite
+    history: list[StepDiagnostics] = field(default_factory=list)
+
+    def __post_init__(self):
+        self.X = np.array(self.X, dtype=float)
+        if self.X.ndim != 2 or len(self.X) < 1:
+            raise ConfigError("particles", self.X.shape, "need an (N, d) array with N >= 1")
+        if not 0.0 <= self.ess_threshold <= 1.0:
+            raise ConfigError("ess_threshold", self.ess_threshold, "must lie in [0, 1]")
+        if self.log_w is None:
+            self.log_w = np.full(len(self.X), -np.log(len(self.X)))
+
+    @property
+    def n(self) -> int:
+        return len(self.X)
+
+    @property
+    def weights(self) -> np.ndarray:
+        return np.exp(self.log_w)
+
+    def step(self, measurement: Measurement) -> StepDiagnostics | None:
+        """Propagate, weight, normalise, resample. A non-finite measurement is skipped and counted."""
+        if not measurement.is_finite():
+            self.n_skipped += 1
+            return None
+        self.X = self.propagation.propagate(self.X, measurement, self.rng)
+        ll = self.likelihood.log_likelihood(self.X, measurement)
+        ll = np.where(np.isnan(ll), -np.inf, ll)
+        self.log_w = normalise(self.log_w + ll)
+        w = np.exp(self.log_w)
+        ess = 1.0 / np.sum(w * w)
+        mean = w @ self.X
+        spread = np.sqrt(np.maximum(w @ (self.X - mean) ** 2, 0.0))
+        resample = ess < self.ess_threshold * self.n or self.ess_threshold >= 1.0
+        if resample:
+            idx = systematic_resample(self.log_w, self.rng)
+            self.X = self.X[idx]
+            self.log_w = np.full(self.n, -np.log(self.n))
+        d = StepDiagnostics(measurement.t, float(ess), spread, float(np.max(ll)), resample)
+        self.history.append(d)
+        return d
+
+    def mean(self) -> np.ndarray:
+        """Weighted mean of the state (Euclidean; use the state space's `mean` for rotations)."""
+        return self.weights @ self.X

@@ -1,0 +1,97 @@
+"""Propagation models for static setups (dissertation Alg. 2 and 3, Publication 2 Sec. III).
+
+All are vectorised over particles: the search loops of the Gaussian sampler and
+the bridge test run over the particles still unresolved, one batched contact
+query per try.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.robot.interface import Measurement
+
+FREE, CONTACT, INVALID = 0, 1, 2  # eq. 3.19, as returned by the contact model
+
+
+def _sigma(value, dim: int, name: str) -> np.ndarray:
+    s = np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
+    if np.any(~np.isfinite(s)) or np.any(s < 0):
+        raise ConfigError(name, value, "must be finite and >= 0")
+    return s
+
+
+@dataclass
+class PureDiffusion:
+    """x_k ~ N(x_{k-1}, Sigma_p): artificial noise against sample impoverishment (eq. 3.49)."""
+
+    sigma: np.ndarray  # (d,) standard deviations; Pub. 2: 0.1 mm
+
+    def __post_init__(self):
+        self.sigma = _sigma(self.sigma, np.size(self.sigma), "sigma_p")
+
+    def propagate(self, X: np.ndarray, measurement: Measurement | None, rng: np.random.Generator) -> np.ndarray:
+        return X + rng.standard_normal(X.shape) * self.sigma
+
+
+@dataclass
+class GaussianSampler:
+    """Keep particles in contact; move the others to a nearby contact hypothesis if one is found."""
+
+    evaluator: object  # ContactEvaluator
+    sigma: np.ndarray  # (d,) search distance Sigma_g; Pub. 2: 2 mm
+    diffusion: PureDiffusion
+    l_max: int = 5  # Pub. 2
+
+    def __post_init__(self):
+        self.sigma = _sigma(self.sigma, len(self.diffusion.sigma), "sigma_g")
+        if self.l_max < 0:
+            raise ConfigError("l_max", self.l_max, "must be >= 0")
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        q = measurement.q
+        out = self.diffusion.propagate(X, measurement, rng)  # the fallback of every branch
+        todo = np.flatnonzero(self.evaluator.states(X, q) != CONTACT)
+        for _ in range(self.l_max):
+            if todo.size == 0:
+                break
+            cand = X[todo] + rng.standard_normal((todo.size, X.shape[1])) * self.sigma
+            hit = self.evaluator.states(cand, q) == CONTACT
+            out[todo[hit]] = cand[hit]
+            todo = todo[~hit]
+        return out
+
+
+@dataclass
+class BridgeTest:
+    """Pull particles into narrow passages: if a draw is invalid, try the midpoint (the bridge)."""
+
+    evaluator: object  # ContactEvaluator
+    sigma: np.ndarray  # (d,) Sigma_b; Pub. 2: 6 mm (>= 2 d_t)
+    diffusion: PureDiffusion
+    l_max: int = 5  # Pub. 2
+
+    def __post_init__(self):
+        self.sigma = _sigma(self.sigma, len(self.diffusion.sigma), "sigma_b")
+        if self.l_max < 0:
+            raise ConfigError("l_max", self.l_max, "must be >= 0")
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        q = measurement.q
+        out = self.diffusion.propagate(X, measurement, rng)
+        todo = np.arange(len(X))
+        for _ in range(self.l_max):
+            if todo.size == 0:
+                break
+            x_b = X[todo] + rng.standard_normal((todo.size, X.shape[1])) * self.sigma
+            bad = self.evaluator.states(x_b, q) == INVALID
+            idx = todo[bad]
+            if idx.size:
+                x_c = 0.5 * (X[idx] + x_b[bad])
+                ok = self.evaluator.states(x_c, q) != INVALID
+                out[idx[ok]] = x_c[ok]
+                todo = np.setdiff1d(todo, idx[ok], assume_unique=True)
+        return out

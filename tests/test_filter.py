@@ -1,0 +1,85 @@
+"""The particle filter against an exact Kalman filter (filterpy) on a linear-Gaussian model."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from flexasm.errors import ConfigError
+from flexasm.estimation.filter import ParticleFilter, normalise, systematic_resample
+from flexasm.estimation.initial import gaussian, uniform_box
+from flexasm.estimation.propagation import PureDiffusion
+from flexasm.robot.interface import Measurement
+
+H = np.array([[1.0, 0.0], [0.0, 2.0]])  # observation matrix
+R = np.diag([0.6, 0.8]) ** 2  # observation noise
+Q_SIGMA = np.array([0.1, 0.2])  # random-walk noise
+
+
+class LinearGaussianLikelihood:
+    """y = H x + v, v ~ N(0, R); y travels in the measurement's tau_ext field."""
+
+    def log_likelihood(self, X, m):
+        r = m.tau_ext - X @ H.T
+        return -0.5 * np.einsum("ij,jk,ik->i", r, np.linalg.inv(R), r)
+
+
+def _measurements(rng, k=15):
+    x = np.array([0.5, -1.0])
+    out = []
+    for i in range(k):
+        x = x + rng.standard_normal(2) * Q_SIGMA
+        y = H @ x + rng.multivariate_normal(np.zeros(2), R)
+        out.append(Measurement(t=i * 0.03, q=np.zeros(7), dq=np.zeros(7), tau_ext=y))
+    return out
+
+
+def test_particle_filter_matches_the_kalman_filter():
+    rng = np.random.default_rng(3)
+    ms = _measurements(rng)
+    m0, s0 = np.array([0.3, -0.5]), np.array([0.5, 0.5])
+    kf = KalmanFilter(dim_x=2, dim_z=2)
+    kf.x, kf.P, kf.F, kf.H, kf.R, kf.Q = m0.copy(), np.diag(s0**2), np.eye(2), H, R, np.diag(Q_SIGMA**2)
+    n = 10_000
+    pf = ParticleFilter(gaussian(n, m0, s0, rng), PureDiffusion(Q_SIGMA), LinearGaussianLikelihood(), rng)
+    for m in ms:
+        kf.predict()
+        kf.update(m.tau_ext)
+        d = pf.step(m)
+        mean = pf.mean()
+        var = pf.weights @ (pf.X - mean) ** 2
+        # Monte-Carlo error of a weighted mean ~ sd / sqrt(ESS); allow 5 of them.
+        sd = np.sqrt(np.diag(kf.P))
+        assert np.all(np.abs(mean - kf.x) < 5 * sd / np.sqrt(d.ess)), (mean, kf.x, d.ess)
+        assert np.allclose(var, np.diag(kf.P), rtol=0.1), (var, np.diag(kf.P))
+
+
+def test_systematic_resampling_keeps_proportions():
+    rng = np.random.default_rng(0)
+    w = np.array([0.5, 0.25, 0.125, 0.125])
+    idx = systematic_resample(np.log(w), rng)
+    counts = np.bincount(idx, minlength=4)
+    assert np.all(np.abs(counts - 4 * w) <= 1)
+    idx = systematic_resample(np.log(np.repeat(w, 250)), rng)
+    assert np.all(np.abs(np.bincount(idx, minlength=1000) - 1) <= 1)
+
+
+def test_nan_measurement_is_skipped_and_counted():
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(gaussian(100, [0, 0], [1, 1], rng), PureDiffusion(Q_SIGMA), LinearGaussianLikelihood(), rng)
+    bad = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.array([np.nan, 1.0]))
+    X0 = pf.X.copy()
+    assert pf.step(bad) is None
+    assert pf.n_skipped == 1 and np.array_equal(pf.X, X0)
+    assert np.all(np.isfinite(pf.log_w))
+
+
+def test_impossible_settings_are_refused():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ConfigError, match="N"):
+        uniform_box(0, [0, 0, 0], [1, 1, 1], rng)
+    with pytest.raises(ConfigError, match="sigma"):
+        PureDiffusion(np.array([-0.1, 0.1]))
+    with pytest.raises(ConfigError, match="half_width"):
+        uniform_box(10, [0, 0, 0], [-1, 1, 1], rng)
+    with pytest.raises(FloatingPointError):
+        normalise(np.full(3, -np.inf))
