@@ -23,8 +23,12 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="flexasm: flexible robotic assembly with intrinsic tactile sensing.")
 sim_app = typer.Typer(no_args_is_help=True, help="Simulated workcell (MuJoCo).")
 log_app = typer.Typer(no_args_is_help=True, help="Robot logs and recordings.")
+exp_app = typer.Typer(no_args_is_help=True, help="Reproductions of the publications' experiments (simulated).")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks (JSON out; ratios against baselines in the same run).")
 app.add_typer(sim_app, name="sim")
 app.add_typer(log_app, name="log")
+app.add_typer(exp_app, name="experiment")
+app.add_typer(bench_app, name="bench")
 
 err = Console(stderr=True)
 
@@ -121,6 +125,135 @@ def log_import(
 
     n = import_robot_log(source, out, scenario=scenario, topic=topic, overwrite=overwrite)
     typer.echo(f"wrote {out} ({n} measurements)")
+
+
+@app.command()
+def estimate(
+    recording: Path = typer.Argument(..., help="recording folder (flexasm sim run --record, or flexasm log import)"),
+    policy: str = typer.Option("bridge", help="diffusion | gaussian | bridge"),
+    n: int = typer.Option(1000, "-N", "--particles", help="number of particles"),
+    seed: int = typer.Option(0),
+    figure: Optional[Path] = typer.Option(None, help="sample-evolution figure (PNG; default: RECORDING/estimate_<policy>_<N>.png)"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Run the tactile particle filter over a recording (offline); ground truth only for the error."""
+    import numpy as np
+
+    from flexasm.estimation.offline import EstimatorConfig, run_offline
+    from flexasm.experiments.figures import sample_evolution
+    from flexasm.experiments.narrow_passage import ground_truth_position
+    from flexasm.robot.recording import Recording
+
+    cfg = EstimatorConfig(policy=policy, n=n)
+    rec = Recording.load(recording)
+    with _progress(not as_json) as prog:
+        task = prog.add_task(f"filtering ({policy}, N={n})", total=len(rec), t=0.0)
+        res = run_offline(rec, cfg, seed=seed, keep_histograms=True,
+                          progress=lambda k, K: prog.update(task, completed=k))
+    truth = ground_truth_position(rec) if rec.ground_truth is not None else None
+    err = None if truth is None else 1e3 * float(np.linalg.norm(res.final[:3] - truth))
+    fig = figure or Path(recording) / f"estimate_{policy}_{n}.png"
+    sample_evolution(res, truth, ("x", "y", "z"), fig, f"{rec.meta.scenario}: {policy}, N={n} (simulated)")
+    out = {"recording": str(recording), "policy": policy, "n": n, "steps": len(res.t), "skipped": res.n_skipped,
+           "final_estimate_mm": (1e3 * res.final).tolist(), "final_error_mm": err,
+           "steps_per_s": res.steps_per_s, "particles_per_s": res.steps_per_s * n, "figure": str(fig)}
+    if as_json:
+        print(json.dumps(out))
+    else:
+        c = Console()
+        c.print(f"final estimate {np.round(1e3 * res.final, 3).tolist()} mm"
+                + ("" if err is None else f", error {err:.3f} mm against ground truth"))
+        c.print(f"{len(res.t)} steps ({res.n_skipped} skipped), {res.steps_per_s:.1f} steps/s, "
+                f"{res.steps_per_s * n:.0f} particles/s; figure {fig}")
+
+
+@exp_app.command("narrow-passage")
+def experiment_narrow_passage(
+    out: Path = typer.Option(Path("out/experiments/narrow-passage"), help="folder for recordings, figures, JSON"),
+    quick: bool = typer.Option(False, help="reduced grid (bridge at N=100 and 1000, 10 runs each)"),
+    smoke: bool = typer.Option(False, hidden=True, help="a seconds-long version for the test suite"),
+    workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Publication 2 Sec. IV: reliability of diffusion / Gaussian / bridge-test propagation over N."""
+    from flexasm.experiments import figures
+    from flexasm.experiments.narrow_passage import N_VALUES, POLICIES, run_experiment, write_json
+
+    if smoke:
+        grid = dict(n_values=(32,), policies=("bridge",), repetitions=1, n_recordings=1)
+    elif quick:
+        grid = dict(n_values=(100, 1000), policies=("bridge",), repetitions=2, n_recordings=5)
+    else:
+        grid = dict(n_values=N_VALUES, policies=POLICIES, repetitions=5, n_recordings=5)
+    out.mkdir(parents=True, exist_ok=True)
+    with _progress(not as_json) as prog:
+        task = prog.add_task("narrow-passage", total=None, t=0.0)
+        result = run_experiment(out, workers=workers, progress=lambda k, K: prog.update(task, total=K, completed=k),
+                                log=(lambda s: err.print(s)) if not as_json else None, **grid)
+    write_json(result, out / "result.json")
+    figures.error_boxplot(result, out / "fig8_error_boxplot.png")
+    figures.reliability_plot(result, out / "fig9_reliability.png")
+    if as_json:
+        print(json.dumps({k: v for k, v in result.items() if k != "runs"}))
+    else:
+        _print_narrow_passage(result, out)
+
+
+def _print_narrow_passage(result: dict, out: Path) -> None:
+    from rich.table import Table
+
+    c = Console()
+    t = Table(title="Publication 2: reliability S (share of runs with e < 1 mm), simulated")
+    t.add_column("policy")
+    ns = sorted({int(n) for rel in result["reliability"].values() for n in rel})
+    for n in ns:
+        t.add_column(f"N={n}", justify="right")
+    t.add_column("paper: N for S>95%", justify="right")
+    for pol, rel in result["reliability"].items():
+        t.add_row(pol, *[f"{100 * rel[str(n)]:.0f} %" if str(n) in rel else "-" for n in ns],
+                  str(result["paper"]["min_n_for_95"][pol]))
+    c.print(t)
+    t2 = Table(title="Median final error e [mm], simulated (paper: about 0.5 mm for N > 1000; goal <= 0.5 mm at N >= 1000)")
+    t2.add_column("policy")
+    for n in ns:
+        t2.add_column(f"N={n}", justify="right")
+    for pol, med in result["median_error_mm"].items():
+        t2.add_row(pol, *[f"{med[str(n)]:.2f}" if str(n) in med else "-" for n in ns])
+    c.print(t2)
+    t3 = Table(title="Table I: throughput, particles per second (flexasm: median over runs, this machine)")
+    t3.add_column("policy")
+    t3.add_column("paper", justify="right")
+    t3.add_column("flexasm", justify="right")
+    t3.add_column("goal", justify="right")
+    for pol, pps in result["particles_per_s"].items():
+        t3.add_row(pol, str(result["paper"]["particles_per_s"][pol]), f"{pps:,.0f}",
+                   f"{result['goals']['bridge_particles_per_s']:,}" if pol == "bridge" else "")
+    c.print(t3)
+    c.print(f"results: {out / 'result.json'}, figures: {out / 'fig8_error_boxplot.png'}, {out / 'fig9_reliability.png'}")
+
+
+@bench_app.command("estimator")
+def bench_estimator_cmd(
+    recording: Optional[Path] = typer.Option(None, help="recording to filter (default: a fixed profile-fixture recording)"),
+    steps: int = typer.Option(30, min=1, help="filter steps per case"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Filter steps and particles per second for each policy at N in {100, 320, 1000, 3162}."""
+    from flexasm.experiments.bench import bench_estimator, bench_recording
+
+    rec = recording or bench_recording(Path("out/bench"))
+    result = bench_estimator(rec, steps=steps)
+    if as_json:
+        print(json.dumps(result))
+        return
+    from rich.table import Table
+
+    t = Table(title=f"estimator throughput ({result['machine']['numba_threads']} threads)")
+    for col in ("policy", "N", "steps/s", "particles/s"):
+        t.add_column(col, justify="right")
+    for c in result["cases"]:
+        t.add_row(c["policy"], str(c["n"]), f"{c['steps_per_s']:.1f}", f"{c['particles_per_s']:,.0f}")
+    Console().print(t)
 
 
 @app.command()

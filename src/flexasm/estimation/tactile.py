@@ -83,3 +83,33 @@ class TactileLikelihood:
         d_t = ev.contact.d_t
         over = np.maximum(res.distance - d_t, 0.0)  # only invalid samples are punished (eq. 3.54)
         return ll - 0.5 * (over / self.sigma_d) ** 2
+
+
+@dataclass
+class BoxSupport:
+    """The support of a uniform prior on a static state: log 1 inside the box, log 0 outside.
+
+    For a constant parameter with a uniform initial density the posterior is zero
+    outside the initial box; propagation moves would otherwise carry particles
+    into other narrow passages of the geometry far from any plausible pose.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+
+    def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
+        inside = np.all((X >= self.low) & (X <= self.high), axis=1)
+        return np.where(inside, 0.0, -np.inf)
+
+
+@dataclass
+class ProductLikelihood:
+    """Independent factors: the log-likelihoods add up (eq. 3.55 is one such product)."""
+
+    factors: tuple
+
+    def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
+        ll = np.zeros(len(X))
+        for f in self.factors:
+            ll = ll + f.log_likelihood(X, measurement)
+        return ll

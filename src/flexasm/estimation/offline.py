@@ -1,0 +1,191 @@
+"""Run the tactile particle filter over a recording, as the publications evaluated theirs.
+
+Only the recording's measurements and its sidecar (robot, parts, grasp `H_AD`,
+nominal `H_BCbar`) reach the filter; ground truth is left to the caller.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+
+import numpy as np
+
+from flexasm.errors import ConfigError, RecordingError
+from flexasm.estimation.filter import ParticleFilter
+from flexasm.estimation.initial import uniform_box
+from flexasm.estimation.propagation import BridgeTest, GaussianSampler, PureDiffusion
+from flexasm.estimation.state_space import PoseState, PositionState
+from flexasm.estimation.tactile import BoxSupport, ContactEvaluator, ProductLikelihood, TactileLikelihood
+from flexasm.geometry.parts import Part, get_part
+from flexasm.robot.kinematics import RobotModel, iiwa14_path
+
+Policy = Literal["diffusion", "gaussian", "bridge"]
+POLICIES: tuple[str, ...] = ("diffusion", "gaussian", "bridge")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Defaults: Publication 2 Sec. IV-B/C (position-only state, narrow-passage experiment)."""
+
+    policy: Policy = "bridge"
+    n: int = 1000
+    state: Literal["position", "pose"] = "position"
+    sigma_p: float = 0.1e-3  # m, pure diffusion
+    sigma_g: float = 2.0e-3  # m, Gaussian sampler (<= d_t)
+    sigma_b: float = 6.0e-3  # m, bridge test (>= 2 d_t)
+    l_max: int = 5
+    sigma_tau: float = 5.0  # Nm
+    sigma_d: float = 0.1e-3  # m
+    d_t: float = 2.0e-3  # m
+    # N/m, k_C of the virtual contact. Publication 2 gives none; Publication 4's 25 kN/m needs 1.2 mm of
+    # virtual penetration to explain the 30 N of the final push, a bias of the estimate along z
+    # (measured: 1.4-1.6 mm; 0.3 mm at 100 kN/m, 0.06 mm at 400 kN/m).
+    stiffness: float = 4.0e5
+    voxel_size: float = 1.0e-3  # m (Publication 2)
+    point_spacing: float | None = None  # m; None: the contact model's default for the part
+    init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube
+    init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
+    ess_threshold: float = 1.0  # resample every step
+    # The state is static and its prior uniform on the initial box, so the posterior is zero outside
+    # it (not in the papers, whose particles may leave the box); False reproduces the papers' filter.
+    prior_support: bool = True
+
+    def __post_init__(self):
+        if self.policy not in POLICIES:
+            raise ConfigError("policy", self.policy, f"must be one of {', '.join(POLICIES)}")
+        if self.n < 1:
+            raise ConfigError("N", self.n, "must be >= 1")
+        for name in ("sigma_p", "sigma_g", "sigma_b", "sigma_tau", "sigma_d", "d_t", "stiffness", "voxel_size"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        if self.l_max < 0:
+            raise ConfigError("l_max", self.l_max, "must be >= 0")
+        dim = 3 if self.state == "position" else 6
+        if len(self.init_half_width) != dim or len(self.init_offset) != dim:
+            raise ConfigError("init_half_width", self.init_half_width, f"needs {dim} values for state {self.state!r}")
+
+
+def robot_model_for(meta) -> RobotModel:
+    """The robot's own kinematic model named by a recording's sidecar."""
+    name = meta.robot.model_file
+    if name in (None, iiwa14_path().name):
+        return RobotModel.iiwa14()
+    return RobotModel.from_file(name)
+
+
+def parts_for(meta) -> tuple[Part, Part]:
+    """(held, environment) parts named by a recording's sidecar (parametric generators or mesh files)."""
+    out = []
+    for role in ("held", "environment"):
+        info = meta.parts.get(role)
+        if info is None:
+            raise RecordingError("meta.json", f"field parts.{role}: missing (the estimator needs both parts)")
+        if info.generator:
+            out.append(get_part(info.generator.rsplit(":", 1)[-1]))
+        elif info.mesh_file:
+            from flexasm.geometry.parts import mesh_part
+
+            out.append(mesh_part(info.mesh_file, kind="peg" if role == "held" else "hole"))
+        else:
+            raise RecordingError("meta.json", f"field parts.{role}: names neither a generator nor a mesh file")
+    return out[0], out[1]
+
+
+def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
+    from flexasm.contact import ContactModel, PointShell, VoxelMap
+
+    vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
+    ps = PointShell.from_part(held) if cfg.point_spacing is None else PointShell.from_part(held, spacing=cfg.point_spacing)
+    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t)
+
+
+@dataclass
+class Estimator:
+    """A particle filter wired to a robot, a grasp, a nominal pose and a contact model."""
+
+    filter: ParticleFilter
+    evaluator: ContactEvaluator
+    config: EstimatorConfig
+
+    @classmethod
+    def create(cls, robot: RobotModel, H_AD, H_BCbar, contact, cfg: EstimatorConfig, rng: np.random.Generator):
+        state = PositionState() if cfg.state == "position" else PoseState()
+        ev = ContactEvaluator(robot, H_AD, H_BCbar, state, contact)
+        sig = lambda s: np.full(state.dim, s) if cfg.state == "position" else np.r_[np.full(3, s), np.full(3, np.deg2rad(0.1))]  # noqa: E731
+        diffusion = PureDiffusion(sig(cfg.sigma_p))
+        if cfg.policy == "diffusion":
+            prop = diffusion
+        elif cfg.policy == "gaussian":
+            prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
+        else:
+            prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
+        X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d)
+        if cfg.prior_support:
+            c, h = np.asarray(cfg.init_offset), np.asarray(cfg.init_half_width)
+            lik = ProductLikelihood((BoxSupport(c - h, c + h), lik))
+        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
+        return cls(pf, ev, cfg)
+
+    def mean(self) -> np.ndarray:
+        return self.evaluator.state.mean(self.filter.X, self.filter.weights)
+
+
+@dataclass
+class OfflineResult:
+    t: np.ndarray  # (K,) times of the filtered steps
+    mean: np.ndarray  # (K, d) estimate after each step
+    spread: np.ndarray  # (K, d)
+    ess: np.ndarray  # (K,)
+    n_skipped: int
+    wall_s: float  # filter time (excluding setup)
+    n_queries: int
+    histograms: np.ndarray | None = None  # (K, d, bins) particle counts, for sample-evolution figures
+    hist_edges: np.ndarray | None = None  # (d, bins + 1)
+    final: np.ndarray = field(default=None)
+
+    @property
+    def steps_per_s(self) -> float:
+        return len(self.t) / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def run_offline(recording, cfg: EstimatorConfig, seed: int = 0, contact=None, keep_histograms: bool = False,
+                hist_range: float = 15e-3, bins: int = 120,
+                progress: Callable[[int, int], None] | None = None) -> OfflineResult:
+    """Filter every measurement of a recording; returns the estimates (no ground truth involved)."""
+    meta = recording.meta
+    robot = robot_model_for(meta)
+    if robot.n_joints != meta.robot.n_joints:
+        raise RecordingError("meta.json", f"field robot.n_joints: {meta.robot.n_joints}, but the robot model has {robot.n_joints}")
+    if contact is None:
+        contact = build_contact_model(*parts_for(meta), cfg)
+    rng = np.random.default_rng(seed)
+    est = Estimator.create(robot, meta.H_AD, meta.H_BCbar, contact, cfg, rng)
+    ms = recording.measurements
+    K = len(ms)
+    d = est.evaluator.state.dim
+    t, mean, spread, ess = [], [], [], []
+    edges = np.stack([np.linspace(-hist_range, hist_range, bins + 1) for _ in range(d)]) if keep_histograms else None
+    hists = []
+    wall0 = time.perf_counter()
+    for k in range(K):
+        diag = est.filter.step(ms[k])
+        if diag is not None:
+            t.append(diag.t)
+            mean.append(est.mean())
+            spread.append(diag.spread)
+            ess.append(diag.ess)
+            if keep_histograms:
+                X = est.filter.X
+                hists.append(np.stack([np.histogram(X[:, j], bins=edges[j])[0] for j in range(d)]))
+        if progress is not None:
+            progress(k + 1, K)
+    wall = time.perf_counter() - wall0
+    mean_arr = np.array(mean).reshape(-1, d)
+    return OfflineResult(t=np.array(t), mean=mean_arr, spread=np.array(spread).reshape(-1, d), ess=np.array(ess),
+                         n_skipped=est.filter.n_skipped, wall_s=wall, n_queries=est.evaluator.n_queries,
+                         histograms=np.array(hists) if keep_histograms else None, hist_edges=edges,
+                         final=mean_arr[-1] if len(mean_arr) else None)
