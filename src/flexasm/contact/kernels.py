@@ -1,0 +1,395 @@
+"""Compiled kernels of the contact model (numba). Plain arrays in, plain arrays out.
+
+Precision: the voxel grid is float32 (4 bytes a grid point; the distances it
+holds are accurate to ~1e-8 m, far below a voxel); everything else is float64
+(points, poses, interpolation weights, sums): scalar float64 costs the same as
+float32 here, and the float32 interpolation measured only 5 % faster. With
+`fastmath` the kernels reorder sums; they agree with the plain-numpy
+reference (`reference.py`) to ~1e-11 m, and the tests allow 1e-9 m.
+
+Grid: `grid` is the voxel map's values flattened (C order, shape n0 x n1 x
+n2), spacing h, `origin` its first point; a pose maps D's points straight to
+grid coordinates (voxels), g = (R p + t - origin) / h.
+
+Culling, two levels: the shell points are stored leaf by leaf (a few points
+each) and the leaves cluster by cluster. Each leaf and cluster has a centre c,
+a radius r (every point within r of c) and a slack such that no point of it
+can have an interpolated distance above `phi(c) + slack + min(out(c), r)`
+(see `model.cluster_slack`; out(c) is c's distance outside the grid). A query
+looks at a cluster's leaves only if the cluster's bound can still matter, and
+at a leaf's points only if the leaf's bound can. Culled points are proven not
+to change distance, wrench or deepest point (see `_query_one`).
+
+Signed distances are positive INSIDE the environment solid (penetration
+positive), the dissertation's convention.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# ---------------------------------------------------------------- grid lookup
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _lerp(grid, s0, s1, g0, g1, g2):
+    """Trilinear interpolation at grid coordinates g known to lie in [0, n - 1) on every axis."""
+    i0 = int(g0)
+    i1 = int(g1)
+    i2 = int(g2)
+    f0 = g0 - i0
+    f1 = g1 - i1
+    f2 = g2 - i2
+    k = i0 * s0 + i1 * s1 + i2
+    a = grid[k] + f2 * (grid[k + 1] - grid[k])
+    b = grid[k + s1] + f2 * (grid[k + s1 + 1] - grid[k + s1])
+    c = grid[k + s0] + f2 * (grid[k + s0 + 1] - grid[k + s0])
+    d = grid[k + s0 + s1] + f2 * (grid[k + s0 + s1 + 1] - grid[k + s0 + s1])
+    ab = a + f1 * (b - a)
+    cd = c + f1 * (d - c)
+    return ab + f0 * (cd - ab)
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _phi(grid, n0, n1, n2, h, g0, g1, g2):
+    """(phi, out) at grid coordinates g anywhere; out = distance (m) of the point outside the grid box.
+
+    Outside the grid: the value at the nearest point of the grid box minus
+    the distance to it. The field stays continuous, and below -pad (the
+    boundary values) everywhere outside, a bound on the true distance.
+    """
+    c0 = min(max(g0, 0.0), n0 - 1.0)
+    c1 = min(max(g1, 0.0), n1 - 1.0)
+    c2 = min(max(g2, 0.0), n2 - 1.0)
+    i0 = min(int(c0), n0 - 2)
+    i1 = min(int(c1), n1 - 2)
+    i2 = min(int(c2), n2 - 2)
+    s1 = n2
+    s0 = n1 * n2
+    k = i0 * s0 + i1 * s1 + i2
+    f0 = c0 - i0
+    f1 = c1 - i1
+    f2 = c2 - i2
+    a = grid[k] + f2 * (grid[k + 1] - grid[k])
+    b = grid[k + s1] + f2 * (grid[k + s1 + 1] - grid[k + s1])
+    c = grid[k + s0] + f2 * (grid[k + s0 + 1] - grid[k + s0])
+    d = grid[k + s0 + s1] + f2 * (grid[k + s0 + s1 + 1] - grid[k + s0 + s1])
+    ab = a + f1 * (b - a)
+    cd = c + f1 * (d - c)
+    e0 = g0 - c0
+    e1 = g1 - c1
+    e2 = g2 - c2
+    out = h * math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    return ab + f0 * (cd - ab) - out, out
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def sdf_at_points(grid, shape, origin, spacing, points):
+    """Interpolated signed distance (M,) at points (M, 3) given in the grid's frame."""
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    ih = 1.0 / spacing
+    out = np.empty(points.shape[0])
+    for j in prange(points.shape[0]):
+        out[j] = _phi(grid, n0, n1, n2, spacing, (points[j, 0] - origin[0]) * ih, (points[j, 1] - origin[1]) * ih,
+                      (points[j, 2] - origin[2]) * ih)[0]
+    return out
+
+
+# ---------------------------------------------------------------- input checks
+
+
+@njit(fastmath=False, cache=True)
+def first_bad_pose(H, tol):
+    """Index of the first pose in H (N, 4, 4) that is not rigid, and why (1: NaN/inf, 2: not rigid); (-1, 0) if none.
+
+    Rigid: |R^T R - I| <= tol entrywise, det R > 0, last row (0 0 0 1) within tol.
+    """
+    for i in range(H.shape[0]):
+        for a in range(4):
+            for b in range(4):
+                if not math.isfinite(H[i, a, b]):
+                    return i, 1
+        for a in range(3):
+            for b in range(3):
+                dot = H[i, 0, a] * H[i, 0, b] + H[i, 1, a] * H[i, 1, b] + H[i, 2, a] * H[i, 2, b]
+                if abs(dot - (1.0 if a == b else 0.0)) > tol:
+                    return i, 2
+        det = (H[i, 0, 0] * (H[i, 1, 1] * H[i, 2, 2] - H[i, 1, 2] * H[i, 2, 1])
+               - H[i, 0, 1] * (H[i, 1, 0] * H[i, 2, 2] - H[i, 1, 2] * H[i, 2, 0])
+               + H[i, 0, 2] * (H[i, 1, 0] * H[i, 2, 1] - H[i, 1, 1] * H[i, 2, 0]))
+        if det <= 0.0 or abs(H[i, 3, 0]) > tol or abs(H[i, 3, 1]) > tol or abs(H[i, 3, 2]) > tol \
+                or abs(H[i, 3, 3] - 1.0) > tol:
+            return i, 2
+    return -1, 0
+
+
+# ---------------------------------------------------------------- one pose
+
+
+@njit(fastmath=True, cache=True)
+def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+               cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, cl_bound, visited, leaf_max, phi):
+    """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
+
+    Which leaves and clusters may be skipped: with dmax the deepest value
+    found so far, one whose bound is below
+        thr = max(-cull_margin, min(0, dmax - deepest_tol))
+    has only points with phi < 0 (no share in the force sum) and phi < dmax -
+    deepest_tol (no share in the maximum nor in the deepest point). So the
+    result is exact whenever the true maximum is >= -cull_margin. Otherwise
+    the reported distance is the larger of the best value looked up and the
+    best skipped bound: an upper bound on the true one, below -cull_margin.
+    """
+    ih = 1.0 / h
+    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
+    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
+    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
+    s1 = n2
+    s0 = n1 * n2
+    lim0 = n0 - 1.0 - 1e-6
+    lim1 = n1 - 1.0 - 1e-6
+    lim2 = n2 - 1.0 - 1e-6
+    n_cl = cl_c.shape[0]
+    best = -np.inf
+    k_best = 0
+    for k in range(n_cl):
+        x, y, z = cl_c[k, 0], cl_c[k, 1], cl_c[k, 2]
+        v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                      a20 * x + a21 * y + a22 * z + b2)
+        bnd = v + cl_s[k] + min(out, cl_r[k])
+        cl_bound[k] = bnd
+        if bnd > best:
+            best = bnd
+            k_best = k
+    if best < -cull_margin:  # nothing near: every point is farther than the margin
+        return best, 0.0, 0.0, 0.0, cl_c[k_best, 0], cl_c[k_best, 1], cl_c[k_best, 2], 0
+
+    dmax = -np.inf
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    skipped = -np.inf
+    n_eval = 0
+    n_vis = 0
+    for kk in range(-1, n_cl):  # the most promising cluster first, so that dmax (and thr) rise early
+        k = k_best if kk < 0 else kk
+        if kk >= 0 and k == k_best:
+            continue
+        thr = max(-cull_margin, min(0.0, dmax - deepest_tol))
+        if cl_bound[k] < thr:
+            skipped = max(skipped, cl_bound[k])
+            continue
+        visited[n_vis] = k
+        n_vis += 1
+        x, y, z = cl_c[k, 0], cl_c[k, 1], cl_c[k, 2]
+        rv = cl_r[k] * ih
+        g0 = a00 * x + a01 * y + a02 * z + b0
+        g1 = a10 * x + a11 * y + a12 * z + b1
+        g2 = a20 * x + a21 * y + a22 * z + b2
+        cl_inside = (g0 - rv > 0.0 and g1 - rv > 0.0 and g2 - rv > 0.0
+                     and g0 + rv < lim0 and g1 + rv < lim1 and g2 + rv < lim2)
+        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
+            x, y, z = leaf_c[leaf, 0], leaf_c[leaf, 1], leaf_c[leaf, 2]
+            g0 = a00 * x + a01 * y + a02 * z + b0
+            g1 = a10 * x + a11 * y + a12 * z + b1
+            g2 = a20 * x + a21 * y + a22 * z + b2
+            if cl_inside:  # the whole cluster lies in the grid: no clamping (the common case, ~25 % faster)
+                bnd = _lerp(grid, s0, s1, g0, g1, g2) + leaf_s[leaf]
+                inside = True
+            else:
+                v, out = _phi(grid, n0, n1, n2, h, g0, g1, g2)
+                bnd = v + leaf_s[leaf] + min(out, leaf_r[leaf])
+                rv = leaf_r[leaf] * ih
+                inside = (g0 - rv > 0.0 and g1 - rv > 0.0 and g2 - rv > 0.0
+                          and g0 + rv < lim0 and g1 + rv < lim1 and g2 + rv < lim2)
+            thr = max(-cull_margin, min(0.0, dmax - deepest_tol))
+            if bnd < thr:
+                leaf_max[leaf] = -np.inf
+                skipped = max(skipped, bnd)
+                continue
+            m = -np.inf
+            for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                x, y, z = points[j, 0], points[j, 1], points[j, 2]
+                p0 = a00 * x + a01 * y + a02 * z + b0
+                p1 = a10 * x + a11 * y + a12 * z + b1
+                p2 = a20 * x + a21 * y + a22 * z + b2
+                if inside:
+                    v = _lerp(grid, s0, s1, p0, p1, p2)
+                else:
+                    v = _phi(grid, n0, n1, n2, h, p0, p1, p2)[0]
+                phi[j] = v
+                m = max(m, v)
+                w = max(v, 0.0)  # eq. 3.18's F_P: penetration-weighted sum of minus D's outward normals
+                fx -= w * normals[j, 0]
+                fy -= w * normals[j, 1]
+                fz -= w * normals[j, 2]
+            leaf_max[leaf] = m
+            dmax = max(dmax, m)
+            n_eval += leaf_start[leaf + 1] - leaf_start[leaf]
+
+    if n_eval == 0:  # every leaf culled: all points farther than the margin
+        return skipped, 0.0, 0.0, 0.0, cl_c[k_best, 0], cl_c[k_best, 1], cl_c[k_best, 2], 0
+
+    # deepest point Q: centroid of the points within deepest_tol of the deepest (ties of flat contacts)
+    qx = 0.0
+    qy = 0.0
+    qz = 0.0
+    nq = 0
+    lim = dmax - deepest_tol
+    for v_i in range(n_vis):
+        k = visited[v_i]
+        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
+            if leaf_max[leaf] >= lim:
+                for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                    if phi[j] >= lim:
+                        qx += points[j, 0]
+                        qy += points[j, 1]
+                        qz += points[j, 2]
+                        nq += 1
+    qx /= nq
+    qy /= nq
+    qz /= nq
+    if dmax <= 0.0:
+        return max(dmax, skipped), 0.0, 0.0, 0.0, qx, qy, qz, n_eval
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if norm == 0.0:  # the normals cancel exactly (a part squeezed symmetrically): no net direction
+        return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
+    s = stiffness * dmax / norm  # |f| = k_C * d (eq. 3.18)
+    return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
+
+
+@njit(fastmath=True, cache=True)
+def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, dist, wrench, deepest, evaluated):
+    cl_bound = np.empty(cl_c.shape[0])
+    visited = np.empty(cl_c.shape[0], np.int64)
+    leaf_max = np.empty(leaf_c.shape[0])
+    phi = np.empty(points.shape[0])
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    for i in range(lo, hi):
+        d, fx, fy, fz, qx, qy, qz, ne = _query_one(
+            H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, cl_bound, visited, leaf_max, phi)
+        dist[i] = d
+        wrench[i, 0] = fx
+        wrench[i, 1] = fy
+        wrench[i, 2] = fz
+        wrench[i, 3] = qy * fz - qz * fy  # m = r_DQ x f
+        wrench[i, 4] = qz * fx - qx * fz
+        wrench[i, 5] = qx * fy - qy * fx
+        deepest[i, 0] = qx
+        deepest[i, 1] = qy
+        deepest[i, 2] = qz
+        evaluated[i] = ne
+
+
+@njit(fastmath=True, cache=True)
+def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol):
+    """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
+    n = H.shape[0]
+    dist = np.empty(n)
+    wrench = np.empty((n, 6))
+    deepest = np.empty((n, 3))
+    evaluated = np.empty(n, np.int32)
+    _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, dist, wrench, deepest, evaluated)
+    return dist, wrench, deepest, evaluated
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
+          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, n_chunks):
+    """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
+
+    grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
+    map of C. points, normals (P, 3): the shell of D, sorted by leaf;
+    leaf_start (L + 1,) the leaves' point offsets, leaf_c (L, 3), leaf_r,
+    leaf_s (L,); cl_leaf (K + 1,) the clusters' leaf offsets, cl_c (K, 3),
+    cl_r, cl_s (K,). n_chunks: the poses go in this many chunks (a few per
+    thread, as query costs vary), each with its own scratch arrays.
+    Returns dist (N,), wrench (N, 6) linear-first (f, m) in D, deepest (N, 3)
+    in D, evaluated (N,) int32 (points looked up).
+    """
+    n = H.shape[0]
+    dist = np.empty(n)
+    wrench = np.empty((n, 6))
+    deepest = np.empty((n, 3))
+    evaluated = np.empty(n, np.int32)
+    n_chunks = max(1, min(n, n_chunks))
+    for c in prange(n_chunks):
+        _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
+                     leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
+                     deepest_tol, dist, wrench, deepest, evaluated)
+    return dist, wrench, deepest, evaluated
+
+
+@njit(fastmath=True, cache=True)
+def shell_depths(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, threshold):
+    """phi (P,) of every shell point at one pose H_CD (4, 4); -inf in leaves whose bound is below threshold."""
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    ih = 1.0 / spacing
+    phi = np.full(points.shape[0], -np.inf)
+    A = H[:3, :3] * ih
+    b = (H[:3, 3] - origin) * ih
+    for leaf in range(leaf_c.shape[0]):
+        g = A @ leaf_c[leaf] + b
+        v, out = _phi(grid, n0, n1, n2, spacing, g[0], g[1], g[2])
+        if v + leaf_s[leaf] + min(out, leaf_r[leaf]) < threshold:
+            continue
+        for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+            g = A @ points[j] + b
+            phi[j] = _phi(grid, n0, n1, n2, spacing, g[0], g[1], g[2])[0]
+    return phi
+
+
+# ---------------------------------------------------------------- building the point shell
+
+
+@njit(cache=True)
+def poisson_thin(candidates, radius, lo):
+    """Greedy Poisson-disk thinning: keep candidates (in the given order) at least `radius` from all kept ones.
+
+    candidates (M, 3) in random order; lo (3,) their lower bounds. A hash grid
+    of cells of side radius / sqrt(3) holds at most one kept point a cell, so a
+    candidate is checked against the 5 x 5 x 5 cells around it. Returns the
+    indices of the kept candidates.
+    """
+    cell = 0.999 * radius / math.sqrt(3.0)  # diagonal < radius: two kept points never share a cell
+    m = candidates.shape[0]
+    hi = np.zeros(3, np.int64)
+    for j in range(m):
+        for a in range(3):
+            hi[a] = max(hi[a], int((candidates[j, a] - lo[a]) / cell))
+    grid = np.full((hi[0] + 5, hi[1] + 5, hi[2] + 5), -1, np.int64)
+    keep = np.empty(m, np.int64)
+    n = 0
+    r2 = radius * radius
+    for j in range(m):
+        c0 = int((candidates[j, 0] - lo[0]) / cell) + 2
+        c1 = int((candidates[j, 1] - lo[1]) / cell) + 2
+        c2 = int((candidates[j, 2] - lo[2]) / cell) + 2
+        ok = True
+        for a in range(c0 - 2, c0 + 3):
+            for b in range(c1 - 2, c1 + 3):
+                for c in range(c2 - 2, c2 + 3):
+                    q = grid[a, b, c]
+                    if q >= 0:
+                        d0 = candidates[q, 0] - candidates[j, 0]
+                        d1 = candidates[q, 1] - candidates[j, 1]
+                        d2 = candidates[q, 2] - candidates[j, 2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                            ok = False
+                            break
+                if not ok:
+                    break
+            if not ok:
+                break
+        if ok:
+            grid[c0, c1, c2] = j
+            keep[n] = j
+            n += 1
+    return keep[:n]
