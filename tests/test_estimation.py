@@ -1,0 +1,107 @@
+"""The tactile particle filter on recorded simulated insertions (ground truth only for the error)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from flexasm.errors import ConfigError, RecordingError
+from flexasm.estimation.offline import EstimatorConfig, run_offline
+from flexasm.experiments.narrow_passage import ground_truth_position
+from flexasm.robot.recording import Recording
+from flexasm.sim.run import run_scenario
+
+EXE = str(Path(sys.executable).parent / "flexasm")
+OFFSET_MM = (0.3, -0.2, 3.0)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "profile"
+    summary, _ = run_scenario("profile-fixture", list(OFFSET_MM) + [0, 0, 0], seed=7, record=path)
+    assert summary.inserted
+    return path
+
+
+def test_bridge_test_localises_the_displaced_fixture(recording):
+    rec = Recording.load(recording)
+    truth = ground_truth_position(rec)
+    assert np.allclose(1e3 * truth, OFFSET_MM, atol=1e-6)
+    res = run_offline(rec, EstimatorConfig(policy="bridge", n=316), seed=1)
+    err_mm = 1e3 * np.linalg.norm(res.final - truth)
+    assert err_mm < 1.0, (1e3 * res.final, OFFSET_MM)
+    # It started 6.7 mm off along each axis (a 20 mm cube shifted by a third of its side).
+    assert 1e3 * np.linalg.norm(res.mean[0] - truth) > 5.0
+
+
+def test_nan_measurement_mid_run_is_skipped_and_counted(recording, tmp_path):
+    from flexasm.robot.recording import RecordingWriter
+
+    rec = Recording.load(recording)
+    out = tmp_path / "nan"
+    with RecordingWriter(out, rec.meta) as w:
+        for k, m in enumerate(rec.measurements[:60]):
+            if k == 30:
+                m = type(m)(t=m.t, q=m.q, dq=m.dq, tau_ext=np.full_like(m.tau_ext, np.nan))
+            w.add_measurement(m)
+    res = run_offline(Recording.load(out), EstimatorConfig(policy="diffusion", n=50), seed=0)
+    assert res.n_skipped == 1 and len(res.t) == 59
+    assert np.all(np.isfinite(res.mean))
+
+
+def test_wrong_joint_count_is_refused(recording, tmp_path):
+    rec = Recording.load(recording)
+    bad = rec.meta.replace(robot={"name": "arm6", "n_joints": 6, "joint_names": [f"j{i}" for i in range(6)]},
+                           noise={"tau_sigma": 0.5, "tau_bias": [0.0] * 6, "lowpass_hz": None})
+    from flexasm.robot.recording import RecordingWriter
+
+    out = tmp_path / "six"
+    with RecordingWriter(out, bad) as w:
+        for m in rec.measurements[:5]:
+            w.add_measurement(type(m)(t=m.t, q=m.q[:6], dq=m.dq[:6], tau_ext=m.tau_ext[:6]))
+    with pytest.raises(RecordingError, match="n_joints"):
+        run_offline(Recording.load(out), EstimatorConfig(n=10))
+
+
+@pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic")])
+def test_impossible_estimator_settings(field, value):
+    with pytest.raises(ConfigError, match=field if field != "n" else "N"):
+        EstimatorConfig(**{field: value})
+
+
+def test_estimate_cli_json_and_figure(recording, tmp_path):
+    fig = tmp_path / "evo.png"
+    r = subprocess.run([EXE, "estimate", str(recording), "--policy", "gaussian", "-N", "32", "--json",
+                        "--figure", str(fig)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["steps"] > 100 and np.isfinite(out["final_error_mm"])
+    assert fig.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_estimate_cli_on_a_recording_with_a_missing_column(recording, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(recording, bad)
+    table = pq.read_table(bad / "measurements.parquet").drop(["tau_ext_3"])
+    pq.write_table(table, bad / "measurements.parquet")
+    r = subprocess.run([EXE, "estimate", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "tau_ext_3" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_narrow_passage_smoke(tmp_path):
+    r = subprocess.run([EXE, "experiment", "narrow-passage", "--smoke", "--json", "--out", str(tmp_path), "--workers", "1"],
+                       capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out["reliability"]) == {"bridge"} and "32" in out["reliability"]["bridge"]
+    assert 0.0 <= out["reliability"]["bridge"]["32"] <= 1.0
+    assert out["paper"]["min_n_for_95"]["bridge"] == 100
+    assert (tmp_path / "fig9_reliability.png").exists() and (tmp_path / "result.json").exists()
