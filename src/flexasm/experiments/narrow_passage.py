@@ -87,6 +87,13 @@ def ground_truth_position(rec: Recording) -> np.ndarray:
 _CONTACT = {}
 
 
+def _init_worker(numba_threads: int) -> None:
+    """Share the cores between processes instead of oversubscribing them with numba threads."""
+    import numba
+
+    numba.set_num_threads(max(1, numba_threads))
+
+
 def _evaluate(args) -> Run:
     rec_index, path, policy, n, rep, base = args
     rec = Recording.load(path)
@@ -118,7 +125,8 @@ def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions:
             if progress:
                 progress(k + 1, len(jobs))
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        per_worker = max(1, (os.cpu_count() or 1) // workers)
+        with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(per_worker,)) as pool:
             for k, r in enumerate(pool.map(_evaluate, jobs)):
                 runs.append(r)
                 if progress:
