@@ -182,6 +182,84 @@ def test_pose_check_and_thinning_kernels_match_reference():
                                   reference.poisson_thin(cand, 1.5 * MM))
 
 
+# --------------------------------------------------------------------------- classify: the state alone
+
+
+def bridge_poses(rng, n, depth=(20 * MM, 90 * MM), sigma=6 * MM, tilt_deg=0.0):
+    """Candidates of a bridge test (Publication 2: Sigma_b = 6 mm) about true poses inserted `depth` deep:
+    (true + Gaussian noise in x, y, z, most of them deep inside the walls, and their midpoints with the true pose)."""
+    true = np.tile(np.eye(4), (n, 1, 1))
+    true[:, 2, 3] = -rng.uniform(*depth, n)
+    noisy = true.copy()
+    noisy[:, :3, 3] += rng.normal(0.0, sigma, (n, 3))
+    if tilt_deg:
+        noisy[:, :3, :3] = exp_so3(rng.normal(0.0, np.deg2rad(tilt_deg), (n, 3)))
+    mid = noisy.copy()
+    mid[:, :3, 3] = 0.5 * (true[:, :3, 3] + noisy[:, :3, 3])
+    mid[:, :3, :3] = exp_so3(0.5 * rng.normal(0.0, np.deg2rad(tilt_deg), (n, 3))) if tilt_deg else np.eye(3)
+    return np.concatenate([noisy, mid])
+
+
+def classify_poses(which, rng):
+    """Near contact (rim, entrance, inserted) and bridge-test candidates (deep inside, midpoints)."""
+    if which == "round":
+        near = peg_poses(rng, 1000)
+        deep = bridge_poses(rng, 500, depth=(5 * MM, 50 * MM), tilt_deg=0.5)
+    else:
+        near = peg_poses(rng, 1000, in_xy=0.8 * MM, in_tilt=0.4, depth=90 * MM)
+        deep = bridge_poses(rng, 500, tilt_deg=0.3)
+    return np.concatenate([near, deep])
+
+
+@pytest.mark.parametrize("which", ["round", "profile"])
+def test_classify_matches_reference_and_query(which, round_model, profile_model):
+    """The state of every pose, from the early-exit kernel, equals the reference's (all points) and query's."""
+    model = round_model if which == "round" else profile_model
+    vm, ps = model.voxelmap, model.pointshell
+    H = classify_poses(which, np.random.default_rng(11))
+    state, evaluated = model._classify(H)
+    ref = reference.classify(H, vm.values, vm.origin, vm.spacing, ps.points, model.d_t)
+    np.testing.assert_array_equal(state, ref)
+    res = model.query(H)
+    np.testing.assert_array_equal(state, res.state)
+    assert state.dtype == np.int8 and state.shape == (len(H),)
+    counts = np.bincount(state, minlength=3)
+    assert counts.min() > 150, counts  # every state well represented, INVALID deep ones included
+    # early exit: an INVALID pose needs a small share of the points query looks up
+    inv = state == ContactState.INVALID
+    assert np.median(evaluated[inv]) < 0.25 * np.median(res.evaluated[inv])
+    # each point at most once in phase 2, plus the representatives and the hints of phases 1 and 0
+    assert np.all(evaluated <= len(ps) + ps.n_clusters + kernels.N_HINTS)
+
+
+@pytest.mark.parametrize("which", ["round", "profile"])
+def test_classify_matches_query_on_many_poses(which, round_model, profile_model):
+    """Ten thousand more poses against query (cheap), in shuffled order (the search order adapts; the states
+    must not), on 1 thread, on all, and in batches below the serial threshold."""
+    model = round_model if which == "round" else profile_model
+    rng = np.random.default_rng(12)
+    H = np.concatenate([classify_poses(which, rng) for _ in range(5)])
+    expected = model.query(H).state
+    with threads(1):
+        np.testing.assert_array_equal(model.classify(H), expected)
+    perm = rng.permutation(len(H))
+    with threads(numba.config.NUMBA_NUM_THREADS):
+        np.testing.assert_array_equal(model.classify(H[perm]), expected[perm])
+    small = np.concatenate([model.classify(H[i:i + 7]) for i in range(0, 700, 7)])
+    np.testing.assert_array_equal(small, expected[:700])
+    one = model.classify(H[0])
+    assert one.shape == () and one == expected[0]
+
+
+def test_classify_refuses_bad_poses(round_model):
+    H = np.tile(np.eye(4), (3, 1, 1))
+    H[1, 0, 0] = np.inf
+    with pytest.raises(ConfigError, match=r"H_CD\[1\].*NaN"):
+        round_model.classify(H)
+    with pytest.raises(ConfigError, match="shape"):
+        round_model.classify(np.zeros((0, 4, 4)))
+
+
 # --------------------------------------------------------------------------- the data structures
 
 
@@ -271,6 +349,8 @@ def test_box_pressed_flat_into_a_face(slab, centre_mm):
     assert deeper.state == ContactState.INVALID  # d > d_t = 2 mm
     free = model.query(translation(0, 0, 0.5 * MM))
     assert free.state == ContactState.FREE and np.all(free.wrench_D == 0)
+    for z, state in ((-1, ContactState.CONTACT), (-3, ContactState.INVALID), (0.5, ContactState.FREE), (300, 0)):
+        assert model.classify(translation(0.003, -0.002, z * MM)) == state
     assert free.distance == pytest.approx(-0.5 * MM, abs=1e-6)  # within the culling margin: exact
     for z in (3, 6, 9, 30, 300):  # beyond the margin (some clusters kept, all leaves culled; all culled)
         far = model.query(translation(0, 0, z * MM))

@@ -256,6 +256,29 @@ def bench_estimator_cmd(
     Console().print(t)
 
 
+@bench_app.command("contact")
+def bench_contact_cmd(as_json: bool = typer.Option(False, "--json")):
+    """Contact queries per second (profile/fixture, round peg/hole; 1 thread and all cores) vs MuJoCo and libigl."""
+    from flexasm.experiments.bench_contact import bench_contact
+
+    with _progress(not as_json) as prog:
+        prog.add_task("contact benchmark", total=None, t=0.0)
+        result = bench_contact()
+    if as_json:
+        print(json.dumps(result))
+        return
+    from rich.table import Table
+
+    t = Table(title="contact model: queries per second")
+    for col in ("pair", "points", "N", "threads", "VPS", "MuJoCo", "ratio", "libigl", "ratio"):
+        t.add_column(col, justify="right")
+    for c in result["cases"]:
+        t.add_row(c["pair"], str(c["points"]), str(c["n"]), str(c["threads"]), f"{c['queries_per_s']:,.0f}",
+                  f"{c['mujoco_queries_per_s']:,.0f}", f"{c['ratio_vs_mujoco']:.1f}",
+                  f"{c['sdf_library_queries_per_s']:,.0f}", f"{c['ratio_vs_sdf_library']:.0f}")
+    Console().print(t)
+
+
 @app.command()
 def demo(out: Path = typer.Option(Path("out/demo"), help="folder for the recording, plot and summary")):
     """The main job for now: scripted profile-fixture insertion, recorded, summarised and plotted."""

@@ -20,6 +20,9 @@ looks at a cluster's leaves only if the cluster's bound can still matter, and
 at a leaf's points only if the leaf's bound can. Culled points are proven not
 to change distance, wrench or deepest point (see `_query_one`).
 
+`classify` answers the state alone (eq. 3.19) with the same lookups and
+bounds, in another order and with early exit (see `_classify_one`).
+
 Signed distances are positive INSIDE the environment solid (penetration
 positive), the dissertation's convention.
 """
@@ -30,6 +33,11 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+FREE = 0  # the states of eq. 3.19, as `model.ContactState`
+CONTACT = 1
+INVALID = 2
+N_HINTS = 8  # points `classify` tries first: those that decided the last poses it found INVALID late
 
 # ---------------------------------------------------------------- grid lookup
 
@@ -263,7 +271,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
 
 @njit(fastmath=True, cache=True)
 def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, dist, wrench, deepest, evaluated):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, dist, wrench, deepest, state,
+                 evaluated):
     cl_bound = np.empty(cl_c.shape[0])
     visited = np.empty(cl_c.shape[0], np.int64)
     leaf_max = np.empty(leaf_c.shape[0])
@@ -274,6 +283,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
             H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
             cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, cl_bound, visited, leaf_max, phi)
         dist[i] = d
+        state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
         wrench[i, 1] = fy
         wrench[i, 2] = fz
@@ -288,43 +298,245 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
 
 @njit(fastmath=True, cache=True)
 def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t):
     """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
     n = H.shape[0]
     dist = np.empty(n)
     wrench = np.empty((n, 6))
     deepest = np.empty((n, 3))
+    state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, dist, wrench, deepest, evaluated)
-    return dist, wrench, deepest, evaluated
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, dist, wrench, deepest, state,
+                 evaluated)
+    return dist, wrench, deepest, state, evaluated
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, n_chunks):
+          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, n_chunks):
     """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
 
     grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
     map of C. points, normals (P, 3): the shell of D, sorted by leaf;
     leaf_start (L + 1,) the leaves' point offsets, leaf_c (L, 3), leaf_r,
     leaf_s (L,); cl_leaf (K + 1,) the clusters' leaf offsets, cl_c (K, 3),
-    cl_r, cl_s (K,). n_chunks: the poses go in this many chunks (a few per
-    thread, as query costs vary), each with its own scratch arrays.
-    Returns dist (N,), wrench (N, 6) linear-first (f, m) in D, deepest (N, 3)
-    in D, evaluated (N,) int32 (points looked up).
+    cl_r, cl_s (K,). d_t: the invalid depth of eq. 3.19. n_chunks: the poses
+    go in this many chunks (a few per thread, as query costs vary), each with
+    its own scratch arrays. Returns dist (N,), wrench (N, 6) linear-first
+    (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
+    here rather than in numpy, where two `where` passes cost more than the
+    rest of the wrapper), evaluated (N,) int32 (points looked up).
     """
     n = H.shape[0]
     dist = np.empty(n)
     wrench = np.empty((n, 6))
     deepest = np.empty((n, 3))
+    state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
         _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
                      leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, dist, wrench, deepest, evaluated)
-    return dist, wrench, deepest, evaluated
+                     deepest_tol, d_t, dist, wrench, deepest, state, evaluated)
+    return dist, wrench, deepest, state, evaluated
+
+
+# ---------------------------------------------------------------- state only (eq. 3.19), with early exit
+
+
+@njit(inline="always", cache=True)
+def _to_front(order, i):
+    """Move order[i] to order[0], shifting order[:i] back by one."""
+    k = order[i]
+    for a in range(i, 0, -1):
+        order[a] = order[a - 1]
+    order[0] = k
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, g0, g1, g2):
+    """A shell point's value at grid coordinates g, bit for bit as `_query_one` computes it.
+
+    `_query_one` picks `_lerp` or `_phi` per leaf; for a point inside the grid
+    both do the same arithmetic (the clamps are no-ops, out = 0), so the
+    choice per point gives the same value.
+    """
+    if 0.0 < g0 < lim0 and 0.0 < g1 < lim1 and 0.0 < g2 < lim2:
+        return _lerp(grid, s0, s1, g0, g1, g2), 0.0
+    return _phi(grid, n0, n1, n2, h, g0, g1, g2)
+
+
+@njit(inline="always", cache=True)
+def _matters(bound, contact, d_t):
+    """Whether a group with this upper bound can still change the state: hold a point >= 0 (none found yet)
+    or > d_t."""
+    return bound > d_t or (not contact and bound >= 0.0)
+
+
+@njit(fastmath=True, cache=True)
+def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
+                  rep_p, rep_r, rep_s, d_t, order, hint, cl_bound, todo):
+    """(state, n_evaluated) of one pose H_CD (4, 4): the state of `_query_one`'s distance, decided early.
+
+    The state depends only on the largest shell-point value M, and only on
+    M < 0, 0 <= M <= d_t or M > d_t: INVALID as soon as one point is deeper
+    than d_t; CONTACT once one point is >= 0 and no unvisited leaf's bound
+    exceeds d_t; FREE once no unvisited leaf's bound reaches 0. (`_query_one`
+    reports M exactly whenever M >= -cull_margin, and something below
+    -cull_margin < 0 otherwise, so its state is the state of M.) Points are
+    looked up with `_query_one`'s arithmetic (`_point_phi`), and the bounds
+    are the same kind of bounds, so the two agree on every pose (a tie at
+    exactly 0 or d_t could only split them if the compiler rounded one
+    lookup differently in the two kernels).
+
+    The search goes where deep points are likely first, because the
+    candidates of one batch scatter about one pose and tend to penetrate
+    with the same faces; scratch kept across the poses of a chunk carries
+    what worked (it changes the work, never the state):
+
+    - phase 0: `hint`, the (up to N_HINTS) points that decided the last
+      poses INVALID in phase 2, most recent first;
+    - phase 1: one real shell point per cluster, its representative rep_p
+      (the point with the smallest largest distance rep_r to the cluster's
+      points), in `order`, where the cluster whose representative decided
+      the last INVALID moves to the front. One lookup both tests a point
+      (deep poses penetrate with whole faces, so some representative is
+      usually > d_t) and bounds the cluster: value + rep_s + min(out,
+      rep_r), `_query_one`'s bound about another centre;
+    - phase 2: the clusters whose bound still matters, largest bound first
+      (deepest points first), leaf by leaf, point by point, until the state
+      is decided.
+    """
+    ih = 1.0 / h
+    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
+    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
+    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
+    s1 = n2
+    s0 = n1 * n2
+    lim0 = n0 - 1.0 - 1e-6
+    lim1 = n1 - 1.0 - 1e-6
+    lim2 = n2 - 1.0 - 1e-6
+    n_cl = cl_r.shape[0]
+
+    contact = False  # a point >= 0 was found
+    n_eval = 0
+    for i in range(hint.shape[0]):  # phase 0: the points that decided recent poses in phase 2
+        j = hint[i]
+        if j < 0:
+            break
+        x, y, z = points[j, 0], points[j, 1], points[j, 2]
+        v = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+                       a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)[0]
+        n_eval += 1
+        if v > d_t:
+            _to_front(hint, i)
+            return INVALID, n_eval
+        contact = contact or v >= 0.0
+
+    best = -np.inf
+    for kk in range(n_cl):  # phase 1: the representatives
+        k = order[kk]
+        x, y, z = rep_p[k, 0], rep_p[k, 1], rep_p[k, 2]
+        v, out = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+                            a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)
+        if v > d_t:
+            _to_front(order, kk)
+            return INVALID, n_eval + kk + 1
+        contact = contact or v >= 0.0
+        bnd = v + rep_s[k] + min(out, rep_r[k])
+        cl_bound[k] = bnd
+        best = max(best, bnd)
+    n_eval += n_cl
+    if best < 0.0:  # every point is below 0
+        return FREE, n_eval
+    if contact and best <= d_t:  # a point >= 0, none can be > d_t
+        return CONTACT, n_eval
+
+    # phase 2: the clusters that matter, largest bound first
+    m = 0
+    for k in range(n_cl):
+        if _matters(cl_bound[k], contact, d_t):
+            todo[m] = k
+            m += 1
+    for a in range(1, m):  # insertion sort, descending (m is small next to the cost of visiting the clusters)
+        k = todo[a]
+        b = a
+        while b > 0 and cl_bound[todo[b - 1]] < cl_bound[k]:
+            todo[b] = todo[b - 1]
+            b -= 1
+        todo[b] = k
+    for a in range(m):
+        k = todo[a]
+        if not _matters(cl_bound[k], contact, d_t):  # a contact found since has raised the bar
+            continue
+        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
+            x, y, z = leaf_c[leaf, 0], leaf_c[leaf, 1], leaf_c[leaf, 2]
+            v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                          a20 * x + a21 * y + a22 * z + b2)
+            if not _matters(v + leaf_s[leaf] + min(out, leaf_r[leaf]), contact, d_t):
+                continue
+            for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                x, y, z = points[j, 0], points[j, 1], points[j, 2]
+                v = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+                               a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)[0]
+                if v > d_t:  # j goes first in phase 0 next time (it was not there: it is > d_t only now)
+                    for i in range(hint.shape[0] - 1, 0, -1):
+                        hint[i] = hint[i - 1]
+                    hint[0] = j
+                    return INVALID, n_eval + j - leaf_start[leaf] + 1
+                contact = contact or v >= 0.0
+            n_eval += leaf_start[leaf + 1] - leaf_start[leaf]
+    return (CONTACT if contact else FREE), n_eval
+
+
+@njit(fastmath=True, cache=True)
+def _classify_range(lo, hi, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
+                    cl_r, rep_p, rep_r, rep_s, d_t, state, evaluated):
+    n_cl = cl_r.shape[0]
+    order = np.arange(n_cl)  # phase-1 order, adapted over the chunk's poses
+    hint = np.full(N_HINTS, -1, np.int64)  # phase-0 points, adapted over the chunk's poses
+    cl_bound = np.empty(n_cl)
+    todo = np.empty(n_cl, np.int64)
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    for i in range(lo, hi):
+        st, ne = _classify_one(H[i], grid, n0, n1, n2, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s,
+                               cl_leaf, cl_r, rep_p, rep_r, rep_s, d_t, order, hint, cl_bound, todo)
+        state[i] = st
+        evaluated[i] = ne
+
+
+@njit(fastmath=True, cache=True)
+def classify_serial(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
+                    rep_p, rep_r, rep_s, d_t):
+    """`classify` on the calling thread (for a handful of poses)."""
+    n = H.shape[0]
+    state = np.empty(n, np.int8)
+    evaluated = np.empty(n, np.int32)
+    _classify_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
+                    rep_p, rep_r, rep_s, d_t, state, evaluated)
+    return state, evaluated
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def classify(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
+             rep_p, rep_r, rep_s, d_t, n_chunks):
+    """Contact state (N,) int8 (FREE, CONTACT, INVALID; eq. 3.19) of poses H_CD (N, 4, 4), in parallel.
+
+    Arguments as in `query`; rep_p (K, 3) each cluster's representative
+    point, rep_r, rep_s (K,) its radius (largest distance to the cluster's
+    points) and slack. Returns state and evaluated (N,) int32 (points looked
+    up). The state does not depend on n_chunks (nor on the order of the
+    poses): only the search order adapts.
+    """
+    n = H.shape[0]
+    state = np.empty(n, np.int8)
+    evaluated = np.empty(n, np.int32)
+    n_chunks = max(1, min(n, n_chunks))
+    for c in prange(n_chunks):
+        _classify_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
+                        leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r, rep_p, rep_r, rep_s, d_t, state, evaluated)
+    return state, evaluated
 
 
 @njit(fastmath=True, cache=True)

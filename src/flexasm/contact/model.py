@@ -17,6 +17,15 @@ of D in C:
   points; one of them at random would give an arbitrary moment). When free,
   the closest point(s) (approximate, a cluster centre, when d < -cull_margin).
 
+`classify(H_CD)` gives the state alone, the same as `query(H_CD).state`,
+with early exit: the Gaussian sampler and the bridge test need only the
+state of many candidates, and most bridge candidates penetrate deeply; one
+shell point deeper than d_t decides INVALID (`kernels._classify_one`).
+On the bridge-test poses of the profile in its fixture (6 mm noise, 91 %
+INVALID) it answers ~8-12x as many poses per second as `query`, on their
+midpoints (68 % INVALID, 30 % CONTACT) ~3x: proving CONTACT still means
+looking at every point near the walls (`flexasm bench contact`).
+
 Why -n_D and not the distance gradient of C: the dissertation (and VPS,
 McNeely et al. 1999; Sagardia 2019) average the point shell's normals
 weighted by depth. That direction is exact for a face of D pressed into C,
@@ -118,6 +127,9 @@ class ContactModel:
         self.num_threads = num_threads
         self.leaf_slack = cluster_slack(voxelmap_C, pointshell_D.leaf_radii)
         self.cluster_slack = cluster_slack(voxelmap_C, pointshell_D.cluster_radii)
+        rep, self.rep_radii = cluster_representatives(pointshell_D)  # for `classify`
+        self.rep_points = np.ascontiguousarray(pointshell_D.points[rep])
+        self.rep_slack = cluster_slack(voxelmap_C, self.rep_radii)
         if expected_clearance is not None:
             check_resolution(voxelmap_C.spacing, expected_clearance)
 
@@ -129,17 +141,43 @@ class ContactModel:
         vm, ps = self.voxelmap, self.pointshell
         args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.normals, ps.leaf_start,
                 ps.leaf_centres, ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres,
-                ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol)
+                ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol, self.d_t)
         if len(H) < _SERIAL_BELOW:
-            dist, wrench, deepest, evaluated = kernels.query_serial(*args)
+            dist, wrench, deepest, state, evaluated = kernels.query_serial(*args)
         else:
             with threads(self.num_threads):
-                dist, wrench, deepest, evaluated = kernels.query(*args, 8 * numba.get_num_threads())
-        state = np.where(dist < 0.0, ContactState.FREE,
-                         np.where(dist <= self.d_t, ContactState.CONTACT, ContactState.INVALID)).astype(np.int8)
+                dist, wrench, deepest, state, evaluated = kernels.query(*args, 8 * numba.get_num_threads())
         if single:
             return ContactResult(dist[0], wrench[0], state[0], deepest[0], evaluated[0])
         return ContactResult(dist, wrench, state, deepest, evaluated)
+
+    def classify(self, H_CD) -> np.ndarray:
+        """The state (eq. 3.19) of poses H_CD (N, 4, 4) or (4, 4): `query(H_CD).state`, decided with early exit.
+
+        For callers that need only the state (the Gaussian sampler, the bridge
+        test): a pose is INVALID as soon as one shell point is found deeper
+        than d_t, and the search looks where deep points are likely first
+        (see `kernels._classify_one`). Returns (N,) int8 (a 0-d array for a
+        single pose).
+        """
+        state, _ = self._classify(H_CD)
+        return state
+
+    def _classify(self, H_CD) -> tuple[np.ndarray, np.ndarray]:
+        """(state, evaluated): `classify` and the number of points it looked up per pose (tests, benchmarks)."""
+        H, single = _poses(H_CD)
+        vm, ps = self.voxelmap, self.pointshell
+        args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.leaf_start, ps.leaf_centres,
+                ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_radii, self.rep_points, self.rep_radii,
+                self.rep_slack, self.d_t)
+        if len(H) < _SERIAL_BELOW:
+            state, evaluated = kernels.classify_serial(*args)
+        else:
+            with threads(self.num_threads):
+                state, evaluated = kernels.classify(*args, 8 * numba.get_num_threads())
+        if single:
+            return state[0], evaluated[0]
+        return state, evaluated
 
     def contact_set(self, H_CD, band: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Shell points of D within `band` of C's surface or inside it, at one pose H_CD (4, 4).
@@ -179,6 +217,22 @@ def cluster_slack(voxelmap: VoxelMap, radii: np.ndarray) -> np.ndarray:
     h = voxelmap.spacing
     eps = 1e-9 + 1e-7 * float(np.max(np.abs(voxelmap.values)))
     return np.ascontiguousarray(np.minimum(voxelmap.lipschitz * r, r + math.sqrt(3.0) * h + 2 * eps))
+
+
+def cluster_representatives(pointshell: PointShell) -> tuple[np.ndarray, np.ndarray]:
+    """Per cluster: the index of its shell point with the smallest largest distance to the cluster's other
+    points (K,) int64, and that distance (K,) m: a real point that is nearly as central as the centroid."""
+    ps = pointshell
+    rep = np.empty(ps.n_clusters, np.int64)
+    radius = np.empty(ps.n_clusters)
+    for k in range(ps.n_clusters):
+        lo, hi = ps.leaf_start[ps.cluster_leaves[k]], ps.leaf_start[ps.cluster_leaves[k + 1]]
+        p = ps.points[lo:hi]
+        far = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1)).max(axis=1)  # (n,) a few hundred at most
+        i = int(np.argmin(far))
+        rep[k] = lo + i
+        radius[k] = far[i]
+    return rep, radius
 
 
 def check_resolution(resolution: float, expected_clearance: float) -> None:

@@ -74,3 +74,15 @@ def poisson_thin(candidates, radius):
         if not any(kept[q] for q in neighbours[j] if q != j):
             kept[j] = True
     return np.flatnonzero(kept)
+
+
+def classify(H_CD, values, origin, spacing, points, d_t):
+    """State (N,) of eq. 3.19 (0 FREE: d < 0, 1 CONTACT: 0 <= d <= d_t, 2 INVALID: d > d_t) from every point's
+    distance, d the largest; poses in chunks (the (N, P, 3) points of all poses at once would not fit)."""
+    H = np.asarray(H_CD, dtype=np.float64)
+    d = np.empty(len(H))
+    for i in range(0, len(H), 64):
+        Hc = H[i:i + 64]
+        points_C = np.einsum("nij,pj->npi", Hc[:, :3, :3], points) + Hc[:, None, :3, 3]
+        d[i:i + 64] = sdf(values, origin, spacing, points_C).max(axis=1)
+    return np.where(d < 0, 0, np.where(d <= d_t, 1, 2)).astype(np.int8)

@@ -49,7 +49,9 @@ class ContactEvaluator:
         return self.contact.query(self.H_CD(X, q))
 
     def states(self, X: np.ndarray, q: np.ndarray) -> np.ndarray:
-        return self.query(X, q).state
+        """Only the contact state (eq. 3.19): the early-exit query, what the samplers need."""
+        self.n_queries += len(X)
+        return self.contact.classify(self.H_CD(X, q))
 
     def body_jacobian(self, q: np.ndarray) -> np.ndarray:
         self._update(q)

@@ -107,8 +107,12 @@ def _evaluate(args) -> Run:
     return Run(rec_index, policy, n, rep, err, res.steps_per_s, res.steps_per_s * n, res.n_queries)
 
 
+# Publication 2: voxelmap 1 mm, pointshell of 5,666 points (3.32 mm spacing gives 5,747).
+PUB2_CONFIG = EstimatorConfig(voxel_size=1e-3, point_spacing=3.32e-3)
+
+
 def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions: int = 5, n_recordings: int = 5,
-                   base: EstimatorConfig = EstimatorConfig(), workers: int | None = None,
+                   base: EstimatorConfig = PUB2_CONFIG, workers: int | None = None,
                    progress: Callable[[int, int], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
     out = Path(out)
     rec_paths = make_recordings(out / "recordings", RECORDING_OFFSETS_MM[:n_recordings], progress=log)
