@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import platform
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from flexasm.estimation.offline import POLICIES, EstimatorConfig, build_contact_model, parts_for, robot_model_for, Estimator
+from flexasm.estimation.offline import POLICIES, Estimator, build_contact_model, parts_for, robot_model_for
 from flexasm.robot.recording import Recording
 
 
@@ -35,7 +36,9 @@ def bench_estimator(recording: Path, n_values=(100, 320, 1000, 3162), policies=P
     """
     rec = Recording.load(recording)
     robot = robot_model_for(rec.meta)
-    base = EstimatorConfig()
+    from flexasm.experiments.narrow_passage import PUB2_CONFIG
+
+    base = PUB2_CONFIG
     contact = build_contact_model(*parts_for(rec.meta), base)
     ms = rec.measurements
     k0 = int(first_step * len(ms))
@@ -43,7 +46,7 @@ def bench_estimator(recording: Path, n_values=(100, 320, 1000, 3162), policies=P
     cases = []
     for pol in policies:
         for n in n_values:
-            cfg = EstimatorConfig(policy=pol, n=n)
+            cfg = replace(base, policy=pol, n=n)
             rates = []
             for r in range(repeats):
                 est = Estimator.create(robot, rec.meta.H_AD, rec.meta.H_BCbar, contact, cfg, np.random.default_rng(r))
