@@ -83,3 +83,45 @@ def test_impossible_settings_are_refused():
         uniform_box(10, [0, 0, 0], [-1, 1, 1], rng)
     with pytest.raises(FloatingPointError):
         normalise(np.full(3, -np.inf))
+
+
+def test_constant_velocity_filter_matches_the_kalman_filter():
+    """Eq. 3.50 with position observations: the exact answer is a Kalman filter with F = I3 kron [[1, T], [0, 1]]."""
+    from flexasm.estimation.propagation import ConstantVelocity
+
+    T = 0.1
+    sig = np.array([0.02, 0.05, 0.02, 0.05, 0.02, 0.02])  # some position noise keeps the particles mixed
+    Hobs = np.zeros((3, 6))
+    Hobs[0, 0] = Hobs[1, 2] = Hobs[2, 4] = 1.0
+    Robs = np.diag([0.05, 0.05, 0.08]) ** 2
+
+    class PositionObservation:
+        def log_likelihood(self, X, m):
+            r = m.tau_ext - X @ Hobs.T
+            return -0.5 * np.einsum("ij,jk,ik->i", r, np.linalg.inv(Robs), r)
+
+    rng = np.random.default_rng(5)
+    F = np.kron(np.eye(3), np.array([[1.0, T], [0.0, 1.0]]))
+    x = np.array([0.0, 0.2, 0.1, -0.1, 0.0, 0.05])
+    ms = []
+    for k in range(1, 21):
+        x = F @ x + rng.standard_normal(6) * sig
+        ms.append(Measurement(t=k * T, q=np.zeros(7), dq=np.zeros(7),
+                              tau_ext=Hobs @ x + rng.multivariate_normal(np.zeros(3), Robs)))
+    m0, s0 = np.zeros(6), np.array([0.2, 0.3, 0.2, 0.3, 0.2, 0.3])
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.x, kf.P, kf.F, kf.H, kf.R, kf.Q = m0.copy(), np.diag(s0**2), F, Hobs, Robs, np.diag(sig**2)
+    n = 50_000
+    cv = ConstantVelocity(sig, dt_default=T)
+    rng = np.random.default_rng(1)
+    pf = ParticleFilter(gaussian(n, m0, s0, rng), cv, PositionObservation(), rng)
+    for m in ms:
+        kf.predict()
+        kf.update(m.tau_ext)
+        d = pf.step(m)
+        sd = np.sqrt(np.diag(kf.P))
+        # The velocities are seen only through several steps of positions, so path degeneracy makes their
+        # Monte-Carlo error exceed sd / sqrt(ESS); within a fifth of a posterior standard deviation holds.
+        assert np.all(np.abs(pf.mean() - kf.x) < 0.2 * sd), (pf.mean(), kf.x)
+    var = pf.weights @ (pf.X - pf.mean()) ** 2
+    assert np.allclose(var, np.diag(kf.P), rtol=0.25)

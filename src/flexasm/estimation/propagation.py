@@ -95,3 +95,42 @@ class BridgeTest:
                 out[idx[ok]] = x_c[ok]
                 todo = np.setdiff1d(todo, idx[ok], assume_unique=True)
         return out
+
+
+@dataclass
+class ConstantVelocity:
+    """x_k = (I_3 kron [[1, T], [0, 1]]) x_{k-1} + u_k on x = (x, xd, y, yd, z, zd) (eq. 3.50, Alg. 4).
+
+    The noise is a random change of velocity applied at the end of each period
+    (Publication 4: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0)). T is the time
+    since the previous measurement, taken from the measurements' time stamps.
+    """
+
+    sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
+    dt_default: float = 1.0 / 33.0  # s, used for the first step
+
+    def __post_init__(self):
+        self.sigma = _sigma(self.sigma, 6, "sigma_x")
+        self._t_prev: float | None = None
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        t = measurement.t
+        dt = self.dt_default if self._t_prev is None else t - self._t_prev
+        if not dt >= 0:
+            raise ConfigError("measurement.t", t, f"goes back in time (previous {self._t_prev})")
+        self._t_prev = t
+        out = X.copy()
+        out[:, 0::2] += dt * X[:, 1::2]
+        return out + rng.standard_normal(X.shape) * self.sigma
+
+
+@dataclass
+class Chain:
+    """Propagation stages applied in turn (Publication 4 Alg. 1: constant velocity, then the bridge test)."""
+
+    stages: tuple
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        for stage in self.stages:
+            X = stage.propagate(X, measurement, rng)
+        return X

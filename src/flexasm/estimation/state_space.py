@@ -58,4 +58,26 @@ class PoseState:
         return np.concatenate([w @ X[:, :3], se3.matrix_to_euler_zyx(R)])
 
 
-StateSpace = PositionState | PoseState
+
+
+
+@dataclass(frozen=True)
+class ConstantVelocityState:
+    """x = (x, xd, y, yd, z, zd): position of C in Cbar and its velocity (eq. 3.50, Publication 4)."""
+
+    dim: int = 6
+    labels: tuple[str, ...] = ("x", "xd", "y", "yd", "z", "zd")
+    position_index: tuple[int, ...] = (0, 2, 4)
+
+    def H_CbarC(self, X: np.ndarray) -> np.ndarray:
+        return PositionState().H_CbarC(X[:, list(self.position_index)])
+
+    def H_CCbar(self, X: np.ndarray) -> np.ndarray:
+        return self.H_CbarC(-X)
+
+    def position(self, X: np.ndarray) -> np.ndarray:
+        return X[:, list(self.position_index)]
+
+    def mean(self, X: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return w @ X
+StateSpace = PositionState | PoseState | ConstantVelocityState
