@@ -1,0 +1,120 @@
+"""A fixed pinhole camera and the visual likelihood of Publication 4 (eq. 7-9, Sec. 4.5).
+
+The camera frame V follows the computer-vision convention: z along the optical
+axis, x to the right in the image, y down. Pixels (u, v): u the column, v the row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+from flexasm.robot.interface import Measurement
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    H_BV: np.ndarray  # (4, 4) camera pose in the robot base
+    fx: float  # px
+    fy: float  # px
+    cx: float  # px
+    cy: float  # px
+    width: int
+    height: int
+
+    def __post_init__(self):
+        H = np.asarray(self.H_BV, dtype=float)
+        if H.shape != (4, 4) or not se3.is_rigid(H, atol=1e-6):
+            raise ConfigError("camera.H_BV", H.shape, "must be a rigid 4x4 pose")
+        object.__setattr__(self, "H_BV", H)
+        if min(self.fx, self.fy) <= 0 or self.width < 1 or self.height < 1:
+            raise ConfigError("camera", (self.fx, self.fy, self.width, self.height), "needs positive focal lengths and size")
+
+    @classmethod
+    def from_fovy(cls, H_BV, fovy_deg: float, width: int, height: int) -> "PinholeCamera":
+        """Square pixels, principal point at the image centre, vertical field of view `fovy_deg`."""
+        f = 0.5 * height / np.tan(0.5 * np.deg2rad(fovy_deg))
+        return cls(H_BV, f, f, 0.5 * width, 0.5 * height, width, height)
+
+    def project(self, p_B: np.ndarray) -> np.ndarray:
+        """(N, 3) points in B -> (N, 2) pixels; NaN for points behind the camera."""
+        p = np.atleast_2d(p_B)
+        H_VB = se3.inv(self.H_BV)
+        p_V = p @ H_VB[:3, :3].T + H_VB[:3, 3]
+        z = p_V[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.column_stack([self.fx * p_V[:, 0] / z + self.cx, self.fy * p_V[:, 1] / z + self.cy])
+        uv[z <= 0] = np.nan
+        return uv
+
+    def in_view(self, uv: np.ndarray) -> np.ndarray:
+        return (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
+
+    def ray(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Origin (3,) and unit directions (N, 3) in B of the rays through pixels uv (N, 2)."""
+        uv = np.atleast_2d(uv)
+        d_V = np.column_stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy, np.ones(len(uv))])
+        d_B = d_V @ self.H_BV[:3, :3].T
+        return self.H_BV[:3, 3].copy(), d_B / np.linalg.norm(d_B, axis=1, keepdims=True)
+
+
+@dataclass
+class VisualLikelihood:
+    """N(y | project(p_C(x)), Sigma_v) for the hole centre C (eq. 8), with the occlusion rule of Sec. 6.2.
+
+    A particle whose projection lies within `occlusion_px` of the projection of
+    the held part's frame D is taken as occluded by the arm: likelihood 1, so
+    vision cannot lower its weight. Without a detection every particle gets 1.
+    """
+
+    camera: PinholeCamera
+    evaluator: object  # ContactEvaluator: the state space, H_BCbar and the robot's kinematics
+    sigma_px: float = 10.0  # Publication 4 Table 1
+    occlusion_px: float = 100.0  # Publication 4 Sec. 6.2
+
+    def __post_init__(self):
+        if not self.sigma_px > 0 or not self.occlusion_px >= 0:
+            raise ConfigError("sigma_px", self.sigma_px, "must be > 0 (and occlusion_px >= 0)")
+
+    def hole_centres_B(self, X: np.ndarray) -> np.ndarray:
+        ev = self.evaluator
+        H_BCbar = np.linalg.inv(ev.H_CbarB)
+        return (H_BCbar @ ev.state.H_CbarC(X))[:, :3, 3]
+
+    def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
+        if not measurement.detections:
+            return np.zeros(len(X))
+        det = measurement.detections[-1]
+        uv = self.camera.project(self.hole_centres_B(X))
+        r = (uv - np.array([det.u, det.v])) / self.sigma_px
+        ll = -0.5 * np.einsum("ij,ij->i", r, r)
+        ev = self.evaluator
+        uv_D = self.camera.project(ev.robot.fk(measurement.q, ev.H_AD)[None, :3, 3])[0]
+        occluded = np.linalg.norm(uv - uv_D, axis=1) < self.occlusion_px
+        return np.where(occluded | ~np.isfinite(ll), 0.0, ll)
+
+
+def init_along_ray(camera: PinholeCamera, u: float, v: float, z_B: tuple[float, float], n: int,
+                   rng: np.random.Generator, H_CbarB: np.ndarray, sigma_px: float = 10.0) -> np.ndarray:
+    """Particles (x, 0, y, 0, z, 0) along the camera ray of a detection, z uniform in `z_B` (Pub. 4 Sec. 6.2).
+
+    The height of the hole in B is the constraint that resolves the ray's depth;
+    the pixel noise spreads the rays. Returned in the constant-velocity state
+    relative to Cbar, at rest.
+    """
+    if n < 1:
+        raise ConfigError("N", n, "must be >= 1")
+    uv = np.array([u, v]) + rng.standard_normal((n, 2)) * sigma_px
+    o, d = camera.ray(uv)
+    z = rng.uniform(z_B[0], z_B[1], n)
+    if np.any(np.abs(d[:, 2]) < 1e-9):
+        raise ConfigError("camera", "ray", "is parallel to the table: the height cannot fix the depth")
+    s = (z - o[2]) / d[:, 2]
+    p_B = o + s[:, None] * d
+    p_Cbar = p_B @ H_CbarB[:3, :3].T + H_CbarB[:3, 3]
+    X = np.zeros((n, 6))
+    X[:, 0::2] = p_Cbar
+    return X

@@ -1,0 +1,69 @@
+"""The pinhole camera against MuJoCo's renderer, and the visual likelihood."""
+
+import os
+
+import numpy as np
+import pytest
+
+from flexasm.estimation.camera import PinholeCamera, init_along_ray
+from flexasm.geometry import se3
+
+
+def _camera_pose(pos, look_down=True) -> np.ndarray:
+    # A MuJoCo camera looks along its -z with y up; the vision frame V looks along +z with y down.
+    R_mj = np.eye(3)
+    return se3.make_pose(R_mj @ np.diag([1.0, -1.0, -1.0]), np.asarray(pos, dtype=float))
+
+
+def test_projection_and_ray_are_inverse():
+    cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.5]), 45.0, 1620, 1220)
+    rng = np.random.default_rng(0)
+    p = np.column_stack([rng.uniform(0.4, 0.8, 50), rng.uniform(-0.2, 0.2, 50), rng.uniform(0.0, 0.2, 50)])
+    uv = cam.project(p)
+    o, d = cam.ray(uv)
+    s = (p - o) @ d.T
+    closest = o + np.diag(s)[:, None] * d
+    assert np.allclose(closest, p, atol=1e-9)
+    assert np.all(cam.in_view(uv))
+    assert np.all(np.isnan(cam.project(np.array([[0.6, 0.0, 2.0]]))))  # behind the camera
+
+
+def test_projection_matches_mujoco_rendering():
+    mujoco = pytest.importorskip("mujoco")
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_light(pos=[0.6, 0, 2.0], dir=[0, 0, -1])
+    spec.worldbody.add_camera(name="top", pos=[0.6, 0.0, 1.5], fovy=45.0)
+    target = np.array([0.68, 0.07, 0.10])
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], pos=target, rgba=[1, 0, 0, 1])
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    w, h = 320, 240
+    try:
+        r = mujoco.Renderer(m, height=h, width=w)
+    except Exception as e:  # no GL backend on this machine
+        pytest.skip(f"offscreen rendering unavailable: {e}")
+    r.update_scene(d, camera="top")
+    img = r.render()
+    r.close()
+    im = img.astype(int)
+    red = (im[:, :, 0] > 60) & (im[:, :, 0] > 3 * im[:, :, 1]) & (im[:, :, 0] > 3 * im[:, :, 2])
+    rows, cols = np.nonzero(red)
+    assert rows.size > 10
+    cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.5]), 45.0, w, h)
+    u, v = cam.project(target[None])[0]
+    # Pixel centres sit at +0.5: the blob's centroid is the projection of the sphere's centre.
+    assert abs(cols.mean() + 0.5 - u) < 1.0 and abs(rows.mean() + 0.5 - v) < 1.0
+
+
+def test_init_along_ray_reproduces_the_detection():
+    cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.5]), 45.0, 1620, 1220)
+    H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.08]))
+    truth = np.array([0.604, -0.003, 0.08])
+    u, v = cam.project(truth[None])[0]
+    X = init_along_ray(cam, u, v, (0.075, 0.085), 2000, np.random.default_rng(0), se3.inv(H_BCbar), sigma_px=0.0)
+    p_B = X[:, 0::2] + H_BCbar[:3, 3]
+    assert np.allclose(cam.project(p_B), [u, v], atol=1e-6)
+    assert np.all(np.abs(p_B[:, 2] - 0.08) <= 0.005 + 1e-12)
+    assert np.all(X[:, 1::2] == 0.0)
