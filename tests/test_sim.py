@@ -95,3 +95,48 @@ def test_an_arm_given_as_urdf_runs_the_same_insertion():
     arm = ArmConfig(path=str(urdf), base_body="lbr_iiwa_link_0", flange_body="lbr_iiwa_link_7")
     summary, _ = run_scenario("round-in-square", arm=arm)
     assert summary.inserted, summary
+
+
+def _workcell_with(motion, name="round-peg"):
+    from dataclasses import replace
+
+    inst = get_scenario(name).build(sensor=QUIET)
+    return Workcell(replace(inst.workcell, env_motion=motion))
+
+
+def test_carried_part_follows_its_trajectory():
+    from flexasm.sim.environment import Carried
+
+    motion = Carried(direction=(0.0, 1.0, 0.0), distance=0.1, speed=0.01, start_s=0.2)
+    wc = _workcell_with(motion)
+    robot = SimRobot(wc, np.random.default_rng(0))
+    p0 = wc.H_BC()[:3, 3].copy()
+    while robot.t < 1.2:
+        robot.measure()
+        gt = robot.latest_ground_truth
+    moved = gt.H_BC[:3, 3] - p0
+    assert np.allclose(moved, [0.0, 0.01 * (gt.t - 0.2), 0.0], atol=2e-6)
+
+
+@pytest.mark.parametrize("axis, force, moves", [(1, 25.0, True), (1, 6.0, False), (0, 50.0, None)])
+def test_sliding_part_under_the_planar_impedance(axis, force, moves):
+    """Free along y against 10 N of friction; a 5000 N/m spring along x (Publication 3)."""
+    from flexasm.sim.environment import Sliding
+    import mujoco
+
+    wc = _workcell_with(Sliding(free=("y",)))
+    m, d = wc.model, wc.data
+    p0 = wc.H_BC()[:3, 3].copy()
+    d.xfrc_applied[wc.env_body, axis] = force
+    for _ in range(1500):  # 1.5 s, the arm held by gravity compensation only
+        mujoco.mj_step1(m, d)
+        d.ctrl[wc.actuator_ids] = d.qfrc_bias[wc.dof_ids]
+        mujoco.mj_step2(m, d)
+    mujoco.mj_kinematics(m, d)
+    dp = wc.H_BC()[:3, 3] - p0
+    if moves is True:
+        assert dp[1] > 0.05  # (25 - 10) N on 3.4 kg for 1.5 s
+    elif moves is False:
+        assert abs(dp[1]) < 1e-4
+    else:
+        assert dp[0] == pytest.approx(force / 5000.0, rel=0.05)

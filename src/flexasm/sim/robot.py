@@ -105,6 +105,7 @@ class SimRobot:
     # -- simulation ----------------------------------------------------------------
     def _step(self):
         m, d, wc = self.m, self.d, self.wc
+        wc.update_environment(d.time)
         mujoco.mj_step1(m, d)
         t = d.time
         q = d.qpos[wc.qpos_ids].copy()

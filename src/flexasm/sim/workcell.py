@@ -5,9 +5,11 @@ attached to the flange `A` at the grasp `H_AD`; the environment part sits at its
 true pose `H_BC` (a mocap body, so that later scenarios can move it). Ground
 truth lives here and reaches only evaluation code.
 
-Collision filtering (contype / conaffinity bits): arm links 2/0, held part 1/1,
-environment 1/3. So the arm touches the environment but neither itself nor the
-held part, and the held part touches the environment.
+Collision filtering (contype / conaffinity bits): table 1/10, arm links 2/0,
+environment part 4/10, held part 8/5. So the arm and the held part touch the
+table and the environment part; the arm touches neither itself nor the held
+part; the environment part does not touch the table (a sliding part's friction
+on the table is its planar impedance, `flexasm.sim.environment.Sliding`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from flexasm.geometry import se3
 from flexasm.geometry.parts import Part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 from flexasm.sim.controller import ControllerConfig
+from flexasm.sim.environment import Carried, EnvMotion, Sliding
 from flexasm.sim.part_geoms import add_part_geoms, set_body_inertial
 
 ARM_PREFIX = "arm/"
@@ -79,6 +82,7 @@ class WorkcellConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     timestep: float = 0.001  # s: 1 kHz physics and control
     arm: ArmConfig = field(default_factory=ArmConfig)
+    env_motion: EnvMotion = None  # None: the environment part stays where it is
     table_top_z: float = 0.0  # m, in B
 
 
@@ -122,11 +126,11 @@ class Workcell:
         wb = spec.worldbody
         wb.add_light(pos=[0.5, 0, 2.0], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
         wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1], pos=[0, 0, -0.75],
-                    rgba=[0.3, 0.3, 0.35, 1], contype=1, conaffinity=3)
+                    rgba=[0.3, 0.3, 0.35, 1], contype=1, conaffinity=10)
         # Table in front of the arm; the arm stands on a pedestal flush with the table top.
         z = cfg.table_top_z
         wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.45, 0.6, 0.02],
-                    pos=[0.65, 0, z - 0.02], rgba=[0.75, 0.7, 0.6, 1], contype=1, conaffinity=3)
+                    pos=[0.65, 0, z - 0.02], rgba=[0.75, 0.7, 0.6, 1], contype=1, conaffinity=10)
         wb.add_geom(name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.15, 0.15, 0.02],
                     pos=[0, 0, z - 0.02], rgba=[0.4, 0.4, 0.4, 1], contype=0, conaffinity=0)
         arm = _arm_spec(cfg.arm, robot)
@@ -135,11 +139,16 @@ class Workcell:
         # Held part D, rigidly grasped at H_AD (its body frame is D).
         held = flange.add_body(name="held", pos=cfg.H_AD[:3, 3], quat=_quat(cfg.H_AD[:3, :3]))
         set_body_inertial(held, cfg.held)
-        add_part_geoms(spec, held, cfg.held, prefix="held_", contype=1, conaffinity=1, massive=False)
+        add_part_geoms(spec, held, cfg.held, prefix="held_", contype=8, conaffinity=5, massive=False)
         held.add_site(name="D", size=[0.003] * 3, rgba=[0, 0, 1, 1])
-        # Environment part C at its true pose (mocap: fixed unless moved by a scenario).
-        env = wb.add_body(name="env", mocap=True, pos=cfg.H_BC[:3, 3], quat=_quat(cfg.H_BC[:3, :3]))
-        add_part_geoms(spec, env, cfg.env, prefix="env_", contype=1, conaffinity=3, massive=False)
+        # Environment part C at its true pose: a mocap body (fixed, or carried along a trajectory),
+        # or a body on planar joints under the impedance of Publication 3 (sliding).
+        sliding = isinstance(cfg.env_motion, Sliding)
+        env = wb.add_body(name="env", mocap=not sliding, pos=cfg.H_BC[:3, 3], quat=_quat(cfg.H_BC[:3, :3]))
+        if sliding:
+            set_body_inertial(env, cfg.env)
+            _add_planar_joints(env, cfg.env_motion)
+        add_part_geoms(spec, env, cfg.env, prefix="env_", contype=4, conaffinity=10, massive=False)
         env.add_site(name="C", size=[0.003] * 3, rgba=[1, 0, 0, 1])
         env.add_site(name="T", pos=cfg.env.frames["T"][:3, 3], quat=_quat(cfg.env.frames["T"][:3, :3]),
                      size=[0.003] * 3, rgba=[0, 1, 0, 1])
@@ -182,11 +191,35 @@ class Workcell:
         d = self.data
         return se3.make_pose(d.xmat[self.env_body].reshape(3, 3), d.xpos[self.env_body])
 
+    def update_environment(self, t: float) -> None:
+        """Move a carried part to where its trajectory is at time t (called before every physics step)."""
+        motion = self.cfg.env_motion
+        if isinstance(motion, Carried):
+            mid = self.model.body_mocapid[self.env_body]
+            self.data.mocap_pos[mid] = self.cfg.H_BC[:3, 3] + motion.offset(t)
+
     def set_H_BC(self, H_BC: np.ndarray) -> None:
         """Move the environment part (mocap) to a new true pose."""
         mid = self.model.body_mocapid[self.env_body]
         self.data.mocap_pos[mid] = H_BC[:3, 3]
         self.data.mocap_quat[mid] = _quat(H_BC[:3, :3])
+
+
+def _add_planar_joints(body: mujoco.MjsBody, motion: Sliding) -> None:
+    """Slides along C's x and y and a hinge about its axis z: springs where constrained, friction where free."""
+    axes = {"x": (mujoco.mjtJoint.mjJNT_SLIDE, [1, 0, 0]), "y": (mujoco.mjtJoint.mjJNT_SLIDE, [0, 1, 0]),
+            "rz": (mujoco.mjtJoint.mjJNT_HINGE, [0, 0, 1])}
+    for name, (jtype, axis) in axes.items():
+        rot = name == "rz"
+        free = name in motion.free
+        j = body.add_joint(name=f"env_{name}", type=jtype, axis=axis,
+                           stiffness=0.0 if free else (motion.rot_stiffness if rot else motion.stiffness),
+                           frictionloss=(motion.rot_friction if rot else motion.friction) if free else 0.0,
+                           damping=motion.damping * (0.01 if rot else 1.0))
+        # MuJoCo's dry friction is a soft constraint; stiff settings keep the creep under a sub-threshold
+        # push small (tested: under 0.1 mm in 1.5 s at 60 % of the friction force).
+        j.solref_friction = [0.002, 1.0]
+        j.solimp_friction = [0.99, 0.999, 0.001, 0.5, 2.0]
 
 
 def _arm_spec(arm: ArmConfig, robot: RobotModel) -> mujoco.MjSpec:
