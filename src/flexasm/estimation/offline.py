@@ -84,7 +84,11 @@ def parts_for(meta) -> tuple[Part, Part]:
         if info is None:
             raise RecordingError("meta.json", f"field parts.{role}: missing (the estimator needs both parts)")
         if info.generator:
-            out.append(get_part(info.generator.rsplit(":", 1)[-1]))
+            part = _part_from_generator(info.generator, role)
+            if info.mesh_sha256 and part.mesh_hash != info.mesh_sha256:
+                raise RecordingError("meta.json", f"field parts.{role}.mesh_sha256: the rebuilt {part.name} differs "
+                                     "from the recorded one (another flexasm version or parameters?)")
+            out.append(part)
         elif info.mesh_file:
             from flexasm.geometry.parts import mesh_part
 
@@ -92,6 +96,22 @@ def parts_for(meta) -> tuple[Part, Part]:
         else:
             raise RecordingError("meta.json", f"field parts.{role}: names neither a generator nor a mesh file")
     return out[0], out[1]
+
+
+def _part_from_generator(generator: str, role: str) -> Part:
+    """`flexasm.geometry.parts:name` or `...:name(k=v, ...)` with literal values -> the part."""
+    import ast
+
+    spec = generator.rsplit(":", 1)[-1]
+    name, _, rest = spec.partition("(")
+    params = {}
+    if rest:
+        try:
+            call = ast.parse(f"f({rest}", mode="eval").body
+            params = {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+        except (SyntaxError, ValueError) as e:
+            raise RecordingError("meta.json", f"field parts.{role}.generator: cannot read {generator!r} ({e})") from None
+    return get_part(name.strip(), **params)
 
 
 def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):

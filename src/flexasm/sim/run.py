@@ -120,6 +120,12 @@ def robot_info(arm: ArmConfig) -> dict:
             "model_file": Path(arm.path).name}
 
 
+def _part_info(part) -> dict:
+    """A parametric part as `flexasm.geometry.parts:name(k=v, ...)`, so a reader rebuilds it exactly."""
+    args = ", ".join(f"{k}={v!r}" for k, v in sorted(part.params.items()))
+    return {"name": part.name, "generator": f"flexasm.geometry.parts:{part.name}({args})", "mesh_sha256": part.mesh_hash}
+
+
 def recording_meta(inst: ScenarioInstance, seed: int | None):
     """The sidecar of a recording of this scenario: what the robot program knows, no ground truth."""
     from flexasm.robot.recording import RecordingMeta
@@ -129,10 +135,7 @@ def recording_meta(inst: ScenarioInstance, seed: int | None):
     return RecordingMeta(
         scenario=inst.scenario.name,
         robot=robot_info(wc.arm),
-        parts={"held": {"name": wc.held.name, "generator": f"flexasm.geometry.parts:{wc.held.name}",
-                        "mesh_sha256": wc.held.mesh_hash},
-               "environment": {"name": wc.env.name, "generator": f"flexasm.geometry.parts:{wc.env.name}",
-                               "mesh_sha256": wc.env.mesh_hash}},
+        parts={"held": _part_info(wc.held), "environment": _part_info(wc.env)},
         H_AD=wc.H_AD, H_BCbar=inst.H_BCbar,
         rates={"measurement_hz": s.rate_hz, "control_hz": 1.0 / wc.timestep, "command_hz": 5.0},
         noise={"tau_sigma": s.tau_sigma, "tau_bias": list(s.tau_bias), "lowpass_hz": s.lowpass_hz},
