@@ -48,6 +48,10 @@ class Sliding:
     friction: float = 10.0  # N against a free translation, Publication 3
     rot_friction: float = 0.4  # Nm against a free rotation: 10 N at the 40 mm hole radius; flexasm's choice
     damping: float = 20.0  # Ns/m (Nms/rad x 0.01) for numerical damping; flexasm's choice
+    # Until this time the part is held (Publication 3: the passive arm holds it for the insertion);
+    # None: free from the start.
+    release_s: float | None = None
+    lock_stiffness: float = 1.0e6  # N/m (Nm/rad x 0.01) while held
 
     def __post_init__(self):
         bad = [f for f in self.free if f not in PLANAR_DOFS]

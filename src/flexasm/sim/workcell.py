@@ -23,7 +23,7 @@ from flexasm.geometry import se3
 from flexasm.geometry.parts import Part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 from flexasm.sim.controller import ControllerConfig
-from flexasm.sim.environment import Carried, EnvMotion, Sliding
+from flexasm.sim.environment import PLANAR_DOFS, Carried, EnvMotion, Sliding
 from flexasm.sim.part_geoms import add_part_geoms, set_body_inertial
 
 ARM_PREFIX = "arm/"
@@ -109,6 +109,8 @@ class Workcell:
         seed = 0.5 * (lo + hi) if cfg.arm.q_seed is None else np.asarray(cfg.arm.q_seed, dtype=float)
         q0 = self.solve_ik(cfg.H_BD_start, seed)
         self.q_start = q0  # also the controller's null-space posture
+        self._env_held = False
+        self.update_environment(0.0)
         self.data.qpos[self.qpos_ids] = q0
         mujoco.mj_forward(m, self.data)
 
@@ -192,17 +194,42 @@ class Workcell:
         return se3.make_pose(d.xmat[self.env_body].reshape(3, 3), d.xpos[self.env_body])
 
     def update_environment(self, t: float) -> None:
-        """Move a carried part to where its trajectory is at time t (called before every physics step)."""
+        """Move a carried part along its trajectory; release a held sliding part (before every physics step)."""
         motion = self.cfg.env_motion
         if isinstance(motion, Carried):
             mid = self.model.body_mocapid[self.env_body]
             self.data.mocap_pos[mid] = self.cfg.H_BC[:3, 3] + motion.offset(t)
+        elif isinstance(motion, Sliding) and motion.release_s is not None:
+            self.set_environment_held(t < motion.release_s)
+
+    def set_environment_held(self, held: bool) -> None:
+        """Hold a sliding part in place (as the passive arm of Publication 3 did for the insertion) or let it slide."""
+        if held != self._env_held and isinstance(self.cfg.env_motion, Sliding):
+            _set_planar_impedance(self.model, self.cfg.env_motion, held)
+            self._env_held = held
 
     def set_H_BC(self, H_BC: np.ndarray) -> None:
         """Move the environment part (mocap) to a new true pose."""
         mid = self.model.body_mocapid[self.env_body]
         self.data.mocap_pos[mid] = H_BC[:3, 3]
         self.data.mocap_quat[mid] = _quat(H_BC[:3, :3])
+
+
+def _set_planar_impedance(m: mujoco.MjModel, motion: Sliding, held: bool) -> None:
+    """Switch the planar joints between held (stiff springs, no friction) and the sliding impedance."""
+    for name in PLANAR_DOFS:
+        j = m.joint(f"env_{name}").id
+        rot = name == "rz"
+        scale = 0.01 if rot else 1.0
+        if held:
+            m.jnt_stiffness[j] = motion.lock_stiffness * scale
+            m.dof_frictionloss[m.jnt_dofadr[j]] = 0.0
+            m.dof_damping[m.jnt_dofadr[j]] = 2.0 * np.sqrt(motion.lock_stiffness * 3.0) * scale  # ~critical for 3 kg
+        else:
+            free = name in motion.free
+            m.jnt_stiffness[j] = 0.0 if free else (motion.rot_stiffness if rot else motion.stiffness)
+            m.dof_frictionloss[m.jnt_dofadr[j]] = (motion.rot_friction if rot else motion.friction) if free else 0.0
+            m.dof_damping[m.jnt_dofadr[j]] = motion.damping * scale
 
 
 def _add_planar_joints(body: mujoco.MjsBody, motion: Sliding) -> None:
