@@ -105,3 +105,14 @@ def test_narrow_passage_smoke(tmp_path):
     assert 0.0 <= out["reliability"]["bridge"]["32"] <= 1.0
     assert out["paper"]["min_n_for_95"]["bridge"] == 100
     assert (tmp_path / "fig9_reliability.png").exists() and (tmp_path / "result.json").exists()
+
+
+def test_sliding_workpiece_smoke(tmp_path):
+    r = subprocess.run([EXE, "experiment", "sliding-workpiece", "--smoke", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert {c["propagation"] for c in out["cases"]} == {"velocity", "diffusion"}
+    for c in out["cases"]:
+        assert c["peg"] == "round" and c["motion"] == "r" and c["n"] == 10
+        assert np.isfinite(c["mean_position_error_mm"]) and np.isfinite(c["mean_rotation_error_deg"])

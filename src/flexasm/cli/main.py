@@ -199,6 +199,45 @@ def experiment_narrow_passage(
         _print_narrow_passage(result, out)
 
 
+@exp_app.command("sliding-workpiece")
+def experiment_sliding_workpiece(
+    out: Path = typer.Option(Path("out/experiments/sliding-workpiece"), help="folder for recordings and JSON"),
+    quick: bool = typer.Option(False, help="N=100, all three propagations, round and square peg, motions t and r, 1 run"),
+    smoke: bool = typer.Option(False, hidden=True, help="a short version for the test suite"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Publication 3 Sec. IV: tracking a hole pushed over the table (velocity-, constraint-based, diffusion)."""
+    from flexasm.experiments.narrow_passage import write_json
+    from flexasm.experiments.sliding_workpiece import run_experiment
+
+    if smoke:
+        grid = dict(pegs=("round",), motions=("r",), propagations=("velocity", "diffusion"), n_values=(10,), repetitions=1)
+    elif quick:
+        grid = dict(pegs=("round", "square"), motions=("t", "r"), n_values=(100,), repetitions=1)
+    else:
+        grid = dict()
+    out.mkdir(parents=True, exist_ok=True)
+    with _progress(not as_json) as prog:
+        prog.add_task("sliding-workpiece", total=None, t=0.0)
+        result = run_experiment(out, log=(lambda s: err.print(s)) if not as_json else None, **grid)
+    write_json(result, out / "result.json")
+    if as_json:
+        print(json.dumps({k: v for k, v in result.items() if k != "runs"}))
+        return
+    from rich.table import Table
+
+    t = Table(title="Publication 3: mean errors during the motion phase (simulated)")
+    for col in ("peg", "motion", "propagation", "N", "position [mm]", "rotation [deg]", "lost"):
+        t.add_column(col, justify="right")
+    for c in result["cases"]:
+        t.add_row(c["peg"], c["motion"], c["propagation"], str(c["n"]), f"{c['mean_position_error_mm']:.2f}",
+                  f"{c['mean_rotation_error_deg']:.2f}", "yes" if c["lost"] else "")
+    c = Console()
+    c.print(t)
+    c.print("paper: position < 0.5 mm (velocity and constraint); round peg, rotation: velocity ~6 deg, "
+            "constraint ~1 deg; pure diffusion loses the hole along its axis")
+
+
 def _print_narrow_passage(result: dict, out: Path) -> None:
     from rich.table import Table
 
