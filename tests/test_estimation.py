@@ -116,3 +116,20 @@ def test_sliding_workpiece_smoke(tmp_path):
     for c in out["cases"]:
         assert c["peg"] == "round" and c["motion"] == "r" and c["n"] == 10
         assert np.isfinite(c["mean_position_error_mm"]) and np.isfinite(c["mean_rotation_error_deg"])
+
+
+def test_round_peg_rotation_velocity_based_drifts_constraint_based_does_not(tmp_path):
+    """Publication 3's effect: turning a round peg barely turns the hole; only the constraint-based model knows."""
+    from flexasm.experiments.sliding_workpiece import evaluate, record
+
+    path = record("round", "r", tmp_path / "round_r")
+    rec = Recording.load(path)
+    from flexasm.geometry import se3
+
+    H = rec.ground_truth["H_BC"]
+    turned = np.rad2deg(se3.rotation_distance(H[-1][:3, :3], H[0][:3, :3]))
+    assert turned < 2.0  # the peg turned 10 deg; friction alone turns the hole
+    _, rot_velocity, _ = evaluate(path, "velocity", 32, seed=0)
+    _, rot_constraint, _ = evaluate(path, "constraint", 32, seed=0)
+    assert rot_velocity > 3.0
+    assert rot_constraint < 0.5 * rot_velocity
