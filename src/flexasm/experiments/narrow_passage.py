@@ -123,18 +123,24 @@ def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions:
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     runs: list[Run] = []
     t0 = time.perf_counter()
+    partial = out / "runs.jsonl"  # each finished run at once, so an interrupted experiment keeps its results
+    partial.unlink(missing_ok=True)
+
+    def done(k: int, r: Run) -> None:
+        runs.append(r)
+        with partial.open("a") as f:
+            f.write(json.dumps(asdict(r)) + "\n")
+        if progress:
+            progress(k + 1, len(jobs))
+
     if workers == 1:
         for k, j in enumerate(jobs):
-            runs.append(_evaluate(j))
-            if progress:
-                progress(k + 1, len(jobs))
+            done(k, _evaluate(j))
     else:
         per_worker = max(1, (os.cpu_count() or 1) // workers)
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(per_worker,)) as pool:
             for k, r in enumerate(pool.map(_evaluate, jobs)):
-                runs.append(r)
-                if progress:
-                    progress(k + 1, len(jobs))
+                done(k, r)
     wall = time.perf_counter() - t0
     return summarise(runs, n_values, policies, wall, workers)
 
