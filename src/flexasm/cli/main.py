@@ -170,7 +170,7 @@ def estimate(
 @exp_app.command("narrow-passage")
 def experiment_narrow_passage(
     out: Path = typer.Option(Path("out/experiments/narrow-passage"), help="folder for recordings, figures, JSON"),
-    quick: bool = typer.Option(False, help="reduced grid (bridge at N=100 and 1000, 10 runs each)"),
+    quick: bool = typer.Option(False, help="reduced grid (every policy at N=100 and 1000, 10 runs each)"),
     smoke: bool = typer.Option(False, hidden=True, help="a seconds-long version for the test suite"),
     workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
     as_json: bool = typer.Option(False, "--json"),
@@ -182,7 +182,7 @@ def experiment_narrow_passage(
     if smoke:
         grid = dict(n_values=(32,), policies=("bridge",), repetitions=1, n_recordings=1)
     elif quick:
-        grid = dict(n_values=(100, 1000), policies=("bridge",), repetitions=2, n_recordings=5)
+        grid = dict(n_values=(100, 1000), policies=POLICIES, repetitions=2, n_recordings=5)
     else:
         grid = dict(n_values=N_VALUES, policies=POLICIES, repetitions=5, n_recordings=5)
     out.mkdir(parents=True, exist_ok=True)

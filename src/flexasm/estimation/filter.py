@@ -62,6 +62,7 @@ class ParticleFilter:
     ess_threshold: float = 1.0  # resample when ESS < threshold * N; 1.0: every step (the dissertation's choice)
     log_w: np.ndarray = field(default=None)
     n_skipped: int = 0  # measurements skipped because they were not finite
+    n_collapsed: int = 0  # updates rejected because no particle could explain the measurement
     history: list[StepDiagnostics] = field(default_factory=list)
 
     def __post_init__(self):
@@ -86,9 +87,16 @@ class ParticleFilter:
         if not measurement.is_finite():
             self.n_skipped += 1
             return None
+        X_prev = self.X
         self.X = self.propagation.propagate(self.X, measurement, self.rng)
         ll = self.likelihood.log_likelihood(self.X, measurement)
         ll = np.where(np.isnan(ll), -np.inf, ll)
+        if not np.any(np.isfinite(self.log_w + ll)):
+            # No particle explains the measurement (e.g. all moved outside the prior's support): keep the
+            # previous set rather than dividing by zero; counted, so a collapsing filter is visible.
+            self.X = X_prev
+            self.n_collapsed += 1
+            return None
         self.log_w = normalise(self.log_w + ll)
         w = np.exp(self.log_w)
         ess = 1.0 / np.sum(w * w)
