@@ -125,3 +125,16 @@ def test_constant_velocity_filter_matches_the_kalman_filter():
         assert np.all(np.abs(pf.mean() - kf.x) < 0.2 * sd), (pf.mean(), kf.x)
     var = pf.weights @ (pf.X - pf.mean()) ** 2
     assert np.allclose(var, np.diag(kf.P), rtol=0.25)
+
+
+def test_an_update_no_particle_explains_is_rejected_and_counted():
+    class Impossible:
+        def log_likelihood(self, X, m):
+            return np.full(len(X), -np.inf)
+
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(gaussian(50, [0, 0], [1, 1], rng), PureDiffusion(Q_SIGMA), Impossible(), rng)
+    X0 = pf.X.copy()
+    m = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(2))
+    assert pf.step(m) is None
+    assert pf.n_collapsed == 1 and np.array_equal(pf.X, X0) and np.all(np.isfinite(pf.log_w))
