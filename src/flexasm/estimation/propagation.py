@@ -24,6 +24,13 @@ def _sigma(value, dim: int, name: str) -> np.ndarray:
     return s
 
 
+def _search_sigma(sigma, diffusion, l_max: int, name: str) -> np.ndarray:
+    """Checks shared by the search samplers: sigma of the diffusion's dimension, L_max >= 0."""
+    if l_max < 0:
+        raise ConfigError("l_max", l_max, "must be >= 0")
+    return _sigma(sigma, len(diffusion.sigma), name)
+
+
 @dataclass
 class PureDiffusion:
     """x_k ~ N(x_{k-1}, Sigma_p): artificial noise against sample impoverishment (eq. 3.49)."""
@@ -47,9 +54,7 @@ class GaussianSampler:
     l_max: int = 5  # Pub. 2
 
     def __post_init__(self):
-        self.sigma = _sigma(self.sigma, len(self.diffusion.sigma), "sigma_g")
-        if self.l_max < 0:
-            raise ConfigError("l_max", self.l_max, "must be >= 0")
+        self.sigma = _search_sigma(self.sigma, self.diffusion, self.l_max, "sigma_g")
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
         q = measurement.q
@@ -75,9 +80,7 @@ class BridgeTest:
     l_max: int = 5  # Pub. 2
 
     def __post_init__(self):
-        self.sigma = _sigma(self.sigma, len(self.diffusion.sigma), "sigma_b")
-        if self.l_max < 0:
-            raise ConfigError("l_max", self.l_max, "must be >= 0")
+        self.sigma = _search_sigma(self.sigma, self.diffusion, self.l_max, "sigma_b")
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
         q = measurement.q
