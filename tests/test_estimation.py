@@ -133,3 +133,13 @@ def test_round_peg_rotation_velocity_based_drifts_constraint_based_does_not(tmp_
     _, rot_constraint, _ = evaluate(path, "constraint", 32, seed=0)
     assert rot_velocity > 3.0
     assert rot_constraint < 0.5 * rot_velocity
+
+
+def test_narrow_passage_offsets_lie_in_the_prior_box():
+    """A recording whose truth lies outside the prior support can never succeed (Pub. 2 puts it inside)."""
+    from flexasm.errors import ConfigError
+    from flexasm.experiments.narrow_passage import PUB2_CONFIG, RECORDING_OFFSETS_MM, check_offsets_in_prior
+
+    check_offsets_in_prior(RECORDING_OFFSETS_MM, PUB2_CONFIG)
+    with pytest.raises(ConfigError, match=r"offsets\[1\].*outside the prior box"):
+        check_offsets_in_prior([(0.0, 0.0, 0.0), (0.0, 0.0, -4.0)], PUB2_CONFIG)

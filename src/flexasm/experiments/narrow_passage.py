@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -20,6 +21,7 @@ from typing import Callable
 
 import numpy as np
 
+from flexasm.errors import ConfigError
 from flexasm.estimation.offline import POLICIES, EstimatorConfig, build_contact_model, parts_for, run_offline
 from flexasm.geometry import se3
 from flexasm.robot.recording import Recording
@@ -36,16 +38,33 @@ GOALS = {"bridge_S_at_100": 0.95, "median_error_mm_at_1000": 0.5, "bridge_partic
 N_VALUES = (10, 32, 100, 316, 1000, 3162)
 SUCCESS_MM = 1.0
 
-# Fixture displacements of the five recordings (m). Lateral offsets stay inside the 0.5 mm clearance
+# Fixture displacements of the five recordings (mm). Lateral offsets stay inside the 0.5 mm clearance
 # of the slot ridges: the fixture has no chamfer, so the open-loop insertion absorbs no more than that
 # (measured: 0.4 mm in y fails with the oscillation overlay on); along the insertion axis z any offset works.
+# Every offset lies inside the prior box (checked): a prior that excludes the truth cannot be recovered from.
 RECORDING_OFFSETS_MM = (
     (0.3, -0.2, 3.0),
     (-0.35, 0.15, -2.0),
     (0.1, 0.2, 4.5),
     (-0.2, -0.25, 1.0),
-    (0.4, 0.05, -4.0),
+    (0.4, 0.05, -3.0),
 )
+
+
+def check_offsets_in_prior(offsets_mm, cfg: EstimatorConfig) -> None:
+    """Publication 2 places the truth inside the initial cube (its mean shifted by a third of the side)."""
+    lo = 1e3 * (np.asarray(cfg.init_offset) - np.asarray(cfg.init_half_width))
+    hi = 1e3 * (np.asarray(cfg.init_offset) + np.asarray(cfg.init_half_width))
+    for i, off in enumerate(offsets_mm):
+        o = np.asarray(off[:3], dtype=float)
+        if np.any(o < lo) | np.any(o > hi):
+            raise ConfigError(f"recording offsets[{i}]", tuple(off),
+                              f"outside the prior box [{np.round(lo, 2).tolist()}, {np.round(hi, 2).tolist()}] mm")
+
+
+def _recorded_offset_mm(path: Path) -> np.ndarray:
+    rec = Recording.load(path)
+    return 1e3 * (se3.inv(rec.meta.H_BCbar) @ rec.ground_truth["H_BC"][0])[:3, 3]
 
 
 @dataclass(frozen=True)
@@ -67,6 +86,8 @@ def make_recordings(folder: Path, offsets_mm=RECORDING_OFFSETS_MM, progress: Cal
     paths = []
     for i, off in enumerate(offsets_mm):
         path = folder / f"insertion_{i}"
+        if (path / "meta.json").exists() and np.abs(_recorded_offset_mm(path) - np.asarray(off[:3])).max() > 0.05:
+            shutil.rmtree(path)  # made for another offset
         if not (path / "meta.json").exists():
             summary, _ = run_scenario("profile-fixture", list(off) + [0.0, 0.0, 0.0], seed=100 + i, record=path)
             if not summary.inserted:
@@ -115,6 +136,7 @@ def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions:
                    base: EstimatorConfig = PUB2_CONFIG, workers: int | None = None,
                    progress: Callable[[int, int], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
     out = Path(out)
+    check_offsets_in_prior(RECORDING_OFFSETS_MM[:n_recordings], base)
     rec_paths = make_recordings(out / "recordings", RECORDING_OFFSETS_MM[:n_recordings], progress=log)
     jobs = [(i, str(p), pol, n, rep, base) for i, p in enumerate(rec_paths) for pol in policies
             for n in n_values for rep in range(repetitions)]
