@@ -33,6 +33,10 @@ app.add_typer(bench_app, name="bench")
 err = Console(stderr=True)
 
 
+# The demo's unknown fixture offset (mm): 5 mm from where the program believes the fixture is.
+DEMO_OFFSET_MM = "5,0,0"
+
+
 def parse_offset(text: str | None) -> list[float]:
     """'x,y,z[,alpha,beta,gamma]' in mm and deg."""
     if not text:
@@ -318,19 +322,103 @@ def bench_contact_cmd(as_json: bool = typer.Option(False, "--json")):
     Console().print(t)
 
 
-@app.command()
-def demo(out: Path = typer.Option(Path("out/demo"), help="folder for the recording, plot and summary")):
-    """The main job for now: scripted profile-fixture insertion, recorded, summarised and plotted."""
-    from flexasm.sim.plots import plot_insertion
+def _insert(scenario: str, offset: Optional[str], strategy: Optional[str], timing: str, seed: int, out: Path,
+            show_progress: bool):
+    """One adaptive insertion, its report folder written; returns (run, files)."""
+    import numpy as np
+    from rich.live import Live
+    from rich.table import Table
 
+    from flexasm.experiments.figures import insert_commands, insert_errors, insert_sample_evolution
+    from flexasm.sim.insert_run import run_insertion
+    from flexasm.sim.scenario_file import load_scenario
+    from flexasm.skills.base import TimingMode
+
+    if strategy is not None and strategy not in ("tilt-and-align", "locally-guided", "combined"):
+        raise ConfigError("--strategy", strategy, "must be tilt-and-align, locally-guided or combined")
+    try:
+        timing_mode = TimingMode(timing)
+    except ValueError:
+        raise ConfigError("--timing", timing, "must be 'realtime' or 'lockstep'") from None
+    sc = load_scenario(scenario, strategy)
+    off = parse_offset(offset) if offset else list(sc.offset_mm_deg)
     out.mkdir(parents=True, exist_ok=True)
-    summary, trace = _run("profile-fixture", [0.0] * 6, 0, out / "recording", show_progress=True)
-    plot = out / "insertion.png"
-    plot_insertion(trace, summary, plot)
+    state = {}
+
+    def table() -> Table:
+        t = Table(title=f"{sc.name}: InsertPart ({sc.config.strategy}, {timing_mode.value})", show_header=False)
+        for k, v in state.items():
+            t.add_row(k, v)
+        return t
+
+    with Live(table(), console=err, transient=True, refresh_per_second=4, auto_refresh=show_progress) as live:
+        def progress(d: dict) -> None:
+            if not show_progress:
+                return
+            state["t (simulated)"] = f"{d['t']:.1f} s"
+            state["phase"] = d["phase"]
+            state["estimated goal distance"] = f"{d['goal_distance_mm']:.1f} mm"
+            if d.get("spread_mm") is not None:
+                state["largest spread (1 sigma)"] = f"{d['spread_mm']:.2f} mm"
+            live.update(table())
+
+        run, skill, truth = run_insertion(sc.scenario, off, sc.config, sc.uncertainty, seed=seed, timing=timing_mode,
+                                          record=out / "recording", progress=progress)
+    inst = sc.scenario.build()
+    title = f"{sc.name}, {sc.config.strategy}, offset {np.round(off[:3], 2).tolist()} mm (simulated)"
+    files = [
+        insert_sample_evolution(skill.trace, truth, inst.H_BCbar, out / "sample_evolution.png", title),
+        insert_commands(skill.trace, truth, inst.H_BCbar, skill.H_CT, out / "commands.png", title),
+        insert_errors(skill.trace, truth, inst.H_BCbar, skill.H_CT, out / "errors.png", title),
+    ]
+    summary = {**run.summary(), "offset_mm_deg": off, "reason": run.reason, "seed": seed,
+               "max_contact_force_n": run.max_contact_force_n, "wall_s": run.wall_s, "details": run.details,
+               "recording": run.recording, "figures": [str(f) for f in files]}
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary.to_dict(), indent=2))
+    tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, out / "summary.json")
-    _print_summary(summary, plot)
+    return run, files
+
+
+def _print_insert(run, out: Path, files) -> None:
+    c = Console()
+    c.print(f"[bold]{run.scenario}[/bold] ({run.strategy}, {run.timing_mode}, simulated)  success: "
+            f"{'[green]yes' if run.success else '[red]no'}[/]  (outcome {run.outcome}: {run.reason})")
+    c.print(f"  execution time        {run.execution_time_s:.1f} s simulated ({run.wall_s:.1f} s wall)")
+    c.print(f"  final pose error      {run.final_position_error_mm:.2f} mm, {run.final_rotation_error_deg:.2f} deg")
+    c.print(f"  hole estimate error   {run.estimate_error_mm:.2f} mm")
+    c.print(f"  estimator             {run.details['median_compute_ms']:.0f} ms median per step, "
+            f"{run.details['n_filter_steps']} steps, {run.details['n_commands']} commands")
+    c.print(f"  report                {out}  (summary.json, recording/, {', '.join(f.name for f in files)})")
+
+
+@app.command()
+def insert(
+    scenario: str = typer.Option("profile-fixture", "--scenario", help="built-in scenario name or a YAML scenario file"),
+    offset: Optional[str] = typer.Option(None, help="true hole offset x,y,z[,alpha,beta,gamma] in mm/deg (simulation only)"),
+    strategy: Optional[str] = typer.Option(None, help="tilt-and-align | locally-guided | combined (default: the scenario's)"),
+    timing: str = typer.Option("realtime", help="realtime (sim time advances by the estimator's compute time) | lockstep"),
+    seed: int = typer.Option(0),
+    out: Optional[Path] = typer.Option(None, help="report folder (default out/insert/NAME)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
+    show_progress: bool = typer.Option(True, "--progress/--no-progress"),
+):
+    """The main job: one adaptive insertion steered by the online tactile estimate, with a report folder."""
+    name = Path(scenario).stem if scenario.endswith((".yaml", ".yml")) else scenario
+    out = out or Path("out/insert") / name
+    run, files = _insert(scenario, offset, strategy, timing, seed, out, show_progress and not as_json)
+    if as_json:
+        typer.echo(json.dumps(run.summary()))
+    else:
+        _print_insert(run, out, files)
+
+
+@app.command()
+def demo(out: Path = typer.Option(Path("out/demo"), help="report folder")):
+    """The main job on embedded defaults: the aluminium profile into its fixture, the fixture 5 mm off
+    where the program believes it, found by touch alone (online tactile estimate, adaptive insertion)."""
+    run, files = _insert("profile-fixture", DEMO_OFFSET_MM, None, "realtime", 0, out, True)
+    _print_insert(run, out, files)
 
 
 @app.command()

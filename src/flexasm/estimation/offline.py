@@ -14,7 +14,7 @@ import numpy as np
 
 from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.filter import ParticleFilter
-from flexasm.estimation.initial import uniform_box
+from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import BridgeTest, GaussianSampler, PureDiffusion
 from flexasm.estimation.state_space import PoseState, PositionState
 from flexasm.estimation.tactile import BoxSupport, ContactEvaluator, ProductLikelihood, TactileLikelihood
@@ -45,7 +45,8 @@ class EstimatorConfig:
     stiffness: float = 4.0e5
     voxel_size: float = 1.0e-3  # m (Publication 2)
     point_spacing: float | None = None  # m; None: the contact model's default for the part
-    init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube
+    init: Literal["uniform", "gaussian"] = "uniform"  # initial distribution (Pub. 5 Table I uses both)
+    init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
     # The state is static and its prior uniform on the initial box, so the posterior is zero outside
@@ -63,6 +64,8 @@ class EstimatorConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
+        if self.init not in ("uniform", "gaussian"):
+            raise ConfigError("init", self.init, "must be 'uniform' or 'gaussian'")
         dim = 3 if self.state == "position" else 6
         if len(self.init_half_width) != dim or len(self.init_offset) != dim:
             raise ConfigError("init_half_width", self.init_half_width, f"needs {dim} values for state {self.state!r}")
@@ -142,9 +145,12 @@ class Estimator:
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
         else:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
-        X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
+        if cfg.init == "gaussian":
+            X0 = gaussian(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
+        else:
+            X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d)
-        if cfg.prior_support:
+        if cfg.prior_support and cfg.init == "uniform":  # a Gaussian prior has no bounded support
             c, h = np.asarray(cfg.init_offset), np.asarray(cfg.init_half_width)
             lik = ProductLikelihood((BoxSupport(c - h, c + h), lik))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
@@ -152,6 +158,14 @@ class Estimator:
 
     def mean(self) -> np.ndarray:
         return self.evaluator.state.mean(self.filter.X, self.filter.weights)
+
+    def H_BC_hat(self) -> np.ndarray:
+        """ESTIMATEPARTPOSE: the estimated pose of the environment part in B."""
+        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.mean()[None])[0]
+
+    def H_BC_particles(self) -> np.ndarray:
+        """(N, 4, 4) hole poses of the particles, for the locally guided generator."""
+        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.filter.X)
 
 
 @dataclass

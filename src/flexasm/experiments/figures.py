@@ -83,3 +83,82 @@ def reliability_plot(result: dict, path: Path) -> Path:
     ax.set_title("Reliability (simulated; Publication 2 Fig. 9)")
     ax.legend()
     return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- adaptive insertion reports
+
+
+def _truth_at(truth, t: np.ndarray):
+    """Ground truth rows (t, H_BC, H_BD, force) nearest to the times t."""
+    tt = np.array([r[0] for r in truth])
+    idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
+    return [truth[i] for i in idx]
+
+
+def insert_sample_evolution(trace, truth, H_BCbar: np.ndarray, path: Path, title: str) -> Path:
+    """Publication 5 Fig. 5: density of the hole position samples over the steps, the mean and the truth."""
+    d = 3
+    fig, axes = plt.subplots(d, 1, sharex=True, figsize=(9, 6.6), constrained_layout=True)
+    t = np.array(trace.t)
+    H = np.array(trace.histograms)
+    x_hat = np.array(trace.x_hat)
+    pos = [0, 1, 2]  # x, y, z lead both the position and the pose state
+    rows = _truth_at(truth, t)
+    x_true = np.array([(np.linalg.inv(H_BCbar) @ r[1])[:3, 3] for r in rows])
+    for j, ax in enumerate(axes):
+        jj = pos[j]
+        e = 1e3 * trace.hist_edges[jj]
+        ax.imshow(np.log1p(H[:, jj, :].T.astype(float)), origin="lower", aspect="auto", cmap="Greys",
+                  extent=[t[0], t[-1], e[0], e[-1]])
+        ax.plot(t, 1e3 * x_hat[:, jj], color="tab:orange", lw=1.2, label="estimate (mean)")
+        ax.plot(t, 1e3 * x_true[:, j], color="tab:green", ls="--", lw=1.0, label="ground truth")
+        ax.set_ylabel(f"{'xyz'[j]} of C in Cbar [mm]")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t [s] (simulated)")
+    return _save(fig, path)
+
+
+def insert_commands(trace, truth, H_BCbar: np.ndarray, H_CT: np.ndarray, path: Path, title: str) -> Path:
+    """Publication 5 Fig. 6 / Publication 4 Fig. 12: commanded and measured peg positions, goal estimates."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True)
+    H_CbarB = np.linalg.inv(H_BCbar)
+    cmd = np.array([(H_CbarB @ H)[:3, 3] for H in trace.cmd_H_BD]) * 1e3
+    meas = np.array([(H_CbarB @ H)[:3, 3] for H in trace.H_BD]) * 1e3
+    goal = np.array([(H_CbarB @ H)[:3, 3] for H in trace.H_BT_hat]) * 1e3
+    true_goal = (H_CbarB @ truth[-1][1] @ H_CT)[:3, 3] * 1e3
+    for ax, (i, j, lab) in zip(axes, [(0, 1, ("x", "y")), (0, 2, ("x", "z"))]):
+        ax.plot(meas[:, i], meas[:, j], color="0.3", lw=1.0, label="peg D (measured)")
+        if len(cmd):
+            ax.scatter(cmd[:, i], cmd[:, j], c=np.linspace(0.2, 1.0, len(cmd)), cmap="Greys", s=8, label="commands")
+        ax.plot(goal[:, i], goal[:, j], color="tab:blue", lw=0.8, alpha=0.7, label="goal estimate T-hat")
+        ax.plot(true_goal[i], true_goal[j], "g*", ms=12, label="true goal T")
+        ax.set_xlabel(f"{lab[0]} in Cbar [mm]")
+        ax.set_ylabel(f"{lab[1]} in Cbar [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def insert_errors(trace, truth, H_BCbar: np.ndarray, H_CT: np.ndarray, path: Path, title: str) -> Path:
+    """Publication 4 Fig. 13-14 / Publication 5 Fig. 8: distances over time, estimated and true."""
+    t = np.array(trace.t)
+    rows = _truth_at(truth, t)
+    H_CbarB = np.linalg.inv(H_BCbar)
+    x_hat = np.array(trace.x_hat)[:, :3]  # x, y, z lead both the position and the pose state
+    est_err = [np.linalg.norm((H_CbarB @ r[1])[:3, 3] - xh) for r, xh in zip(rows, x_hat)]
+    true_dist = [np.linalg.norm((r[1] @ H_CT)[:3, 3] - r[2][:3, 3]) for r in rows]
+    fig, ax = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5), constrained_layout=True)
+    ax[0].plot(t, 1e3 * np.array(trace.goal_distance), label="estimated |D - T-hat|")
+    ax[0].plot(t, 1e3 * np.array(true_dist), ls="--", label="true |D - T|")
+    ax[0].set_ylabel("distance to goal [mm]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(t, 1e3 * np.array(est_err), color="tab:red", label="|hole estimate - true hole| (position)")
+    ax[1].plot(t, [1e3 * float(np.max(s[:3])) for s in trace.spread], color="0.5", label="largest spread (1 sigma)")
+    ax[1].set_yscale("log")
+    ax[1].set_ylabel("[mm]")
+    ax[1].set_xlabel("t [s] (simulated)")
+    ax[1].legend(fontsize=8)
+    ax[0].set_title(title)
+    return _save(fig, path)

@@ -14,7 +14,7 @@ in the environment. Ground truth is kept separately for evaluation code.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import mujoco
 import numpy as np
@@ -23,6 +23,9 @@ from flexasm.geometry import se3
 from flexasm.robot.interface import ImpedanceCommand, Measurement, RobotStatus
 from flexasm.sim.controller import CartesianImpedanceController
 from flexasm.sim.workcell import Workcell
+
+if TYPE_CHECKING:  # the sensor imports OpenCV; SimRobot only calls it
+    from flexasm.sim.camera_sensor import CameraSensor
 
 
 _CONTACT_TYPES = np.array([int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
@@ -51,8 +54,10 @@ class SimRobot:
     """Implements `flexasm.robot.interface.RobotInterface` on a `Workcell`."""
 
     def __init__(self, workcell: Workcell, rng: np.random.Generator,
-                 on_sample: Callable[[Measurement, GroundTruth], None] | None = None):
+                 on_sample: Callable[[Measurement, GroundTruth], None] | None = None,
+                 camera: CameraSensor | None = None):
         self.wc = workcell
+        self.camera = camera  # fixed camera (Publication 4): its detections ride on the measurements
         self.m, self.d = workcell.model, workcell.data
         self.rng = rng
         self.on_sample = on_sample
@@ -157,7 +162,8 @@ class SimRobot:
         tau_meas = tau_true + np.asarray(s.tau_bias) + (self.rng.normal(0.0, s.tau_sigma, n) if s.tau_sigma > 0 else 0.0)
         dq_meas = dq + (self.rng.normal(0.0, s.dq_sigma, n) if s.dq_sigma > 0 else 0.0)
         t = float(t)
-        meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas)
+        det = self.camera.maybe_detect(t) if self.camera is not None else None
+        meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas, detections=() if det is None else (det,))
         gt = GroundTruth(t=t, H_BC=self.wc.H_BC(), H_BD=self._H_BD_at_step1(), wrench_D=w_D,
                          tau_ext_true=tau_true.copy(), contact_force=float(np.linalg.norm(w_D[:3])))
         self.latest_ground_truth = gt

@@ -30,6 +30,8 @@ class Scenario:
     env: Callable[[], Part]
     twist: bool = True  # keep the +-3 deg turns of T-bar
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    H_BCbar: np.ndarray | None = None  # nominal pose; None: on the table at TABLE_XY
+    H_AD: np.ndarray | None = None  # grasp; None: the part hangs below the flange, D at its bottom
 
     def build(self, offset: np.ndarray | None = None, sensor: SensorConfig | None = None,
               arm: ArmConfig | None = None) -> "ScenarioInstance":
@@ -38,12 +40,14 @@ class Scenario:
         path = tilt_and_align_path(depth, twist=self.twist)
         # The block stands on the table top (z = 0 in B); C is its entrance.
         z_C = -float(env.mesh.bounds[0, 2])
-        H_BCbar = se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C]))
+        H_BCbar = (se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C])) if self.H_BCbar is None
+                   else np.asarray(self.H_BCbar, dtype=float))
         x = np.zeros(6) if offset is None else np.asarray(offset, dtype=float)
         H_BC = H_BCbar @ se3.pose_from_state(x)
         length = float(held.mesh.bounds[1, 2])
         # Grasp: the part hangs below the flange; its top face on the flange, D at its bottom, z_D = -z_A.
-        H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, length]))
+        H_AD = (se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, length])) if self.H_AD is None
+                else np.asarray(self.H_AD, dtype=float))
         H_BD_start = H_BCbar @ path.H_CD[0]
         wc = WorkcellConfig(held=held, env=env, H_AD=H_AD, H_BC=H_BC, H_BD_start=H_BD_start,
                             sensor=sensor or self.sensor, arm=arm or ArmConfig())

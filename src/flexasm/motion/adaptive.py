@@ -1,0 +1,151 @@
+"""Adaptive motion generation from the estimate (dissertation Sec. 3.6).
+
+`AdaptivePathExecutor` is Alg. 6 (Publication 4 Alg. 3): an object-centric path
+is followed relative to the *current estimate* of the hole `H_BC-hat`; the next
+path point is scheduled once the estimated relative pose `H_CD-hat` is within
+`d_T,max` / `d_R,max` of the current one. `LocallyGuidedGenerator` is Alg. 7
+(Publication 5 eq. 1-9): among the particles near the estimate, the hole
+hypothesis `C*` that brings the goal closest to the peg gives the next peg pose.
+With a generator, the executor calls it instead of COMPUTENEXTMOTION (the
+combination of Sec. 3.6.2).
+
+Everything here works on poses; the particles arrive as hole poses `H_BC^(i)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+from flexasm.motion.path import ObjectCentricPath
+
+
+def distances(H_a: np.ndarray, H_b: np.ndarray) -> tuple[float, float]:
+    """GETDISTANCES: Euclidean distance of the positions (m) and geodesic distance of the rotations (rad)."""
+    return (float(np.linalg.norm(H_a[:3, 3] - H_b[:3, 3])),
+            float(se3.rotation_distance(H_a[:3, :3], H_b[:3, :3])))
+
+
+@dataclass
+class LocallyGuidedGenerator:
+    """COMPUTELOCALMOTION (Alg. 7).
+
+    r_m: radius of the neighbourhood B_m around the estimated hole position (eq. 1; Publication 5
+    uses the Euclidean distance of the positions only). f: weight of the rotation in the task-specific
+    distance (eq. 3), m/rad. Publication 5 tuned both by hand and gives no values; ours are in
+    `InsertConfig` with how they were chosen.
+    """
+
+    r_m: float = 5e-3
+    f: float = 0.05
+
+    def __post_init__(self):
+        if not self.r_m > 0:
+            raise ConfigError("r_m", self.r_m, "must be > 0 (m)")
+        if not self.f >= 0:
+            raise ConfigError("f", self.f, "must be >= 0 (m/rad)")
+
+    def weights(self, H_BC_i: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
+        """Task-specific weights L^(i) = d(H_BT^(i), H_BD) + f d_g(R_BT^(i), R_BD) (eq. 2-3)."""
+        H_BT_i = H_BC_i @ H_CT
+        d = np.linalg.norm(H_BT_i[:, :3, 3] - H_BD[:3, 3], axis=1)
+        R_rel = np.einsum("nji,jk->nik", H_BT_i[:, :3, :3], H_BD[:3, :3])
+        cos = np.clip(0.5 * (np.trace(R_rel, axis1=1, axis2=2) - 1.0), -1.0, 1.0)
+        return d + self.f * np.arccos(cos)
+
+    def best_hypothesis(self, H_BC_hat: np.ndarray, H_BC_i: np.ndarray, H_CT: np.ndarray,
+                        H_BD: np.ndarray) -> np.ndarray | None:
+        """H_BC* of eq. 5 among the particles of B_m (eq. 1); None if the neighbourhood is empty."""
+        near = np.linalg.norm(H_BC_i[:, :3, 3] - H_BC_hat[:3, 3], axis=1) < self.r_m
+        if not np.any(near):
+            return None
+        cand = H_BC_i[near]
+        return cand[int(np.argmin(self.weights(cand, H_CT, H_BD)))]
+
+    def next_pose(self, H_BC_hat: np.ndarray, H_BC_i: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
+        """H_BD,k+1 = H_BD,k H_DD* with H_DD* = H_DC^ H_C*C^ H_C^D (eq. 8-9).
+
+        Falls back to the estimate's own target `H_BC-hat H_CT` when no particle is near the estimate
+        (a multi-modal cloud), which is COMPUTENEXTMOTION of Alg. 6.
+        """
+        H_BCs = self.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
+        if H_BCs is None:
+            return H_BC_hat @ H_CT
+        H_ChD = se3.inv(H_BC_hat) @ H_BD
+        H_DDs = se3.inv(H_ChD) @ se3.inv(H_BCs) @ H_BC_hat @ H_ChD
+        return H_BD @ H_DDs
+
+
+@dataclass
+class AdaptivePathExecutor:
+    """GENERATEMOTION (Alg. 6): follow `H_CT,l` relative to the current estimate of the hole.
+
+    `path` holds the (interpolated) key poses of D relative to C; the last is the goal.
+    d_T_max = 5 mm and d_R_max = 5 deg are Publication 4's Table 1.
+    """
+
+    path: ObjectCentricPath
+    d_T_max: float = 5e-3
+    d_R_max: float = np.deg2rad(5.0)
+    local: LocallyGuidedGenerator | None = None
+    # Path points may lie beyond a contact on purpose (Publication 4 Sec. 5.2: "offsets to support the
+    # passive alignment", e.g. T-bar's push against the hole contour, 10 mm past the centre), so they
+    # are never within d_T,max. Alg. 6 would wait there forever; we take a point as reached once the
+    # measured peg pose has stalled (moved less than stall_m / stall_rad for stall_s): the impedance
+    # controller has settled against the contact. The measured pose, not the estimated relative one:
+    # along a direction the contact does not observe the estimate random-walks, the arm does not.
+    # None: Alg. 6 as printed.
+    stall_s: float | None = 1.0
+    stall_m: float = 0.5e-3
+    stall_rad: float = np.deg2rad(0.5)
+    l: int = 0  # index of the path point being approached
+    n_stalled: int = 0  # points taken as reached by the stall rule
+
+    def __post_init__(self):
+        if not (self.d_T_max > 0 and self.d_R_max > 0):
+            raise ConfigError("d_T_max", (self.d_T_max, self.d_R_max), "both tolerances must be > 0")
+        if self.stall_s is not None and not self.stall_s > 0:
+            raise ConfigError("stall_s", self.stall_s, "must be > 0 or None")
+        self._anchor: tuple[float, np.ndarray] | None = None  # (t, H_BD) when the last motion was seen
+
+    def _stalled(self, t: float | None, H_BD: np.ndarray) -> bool:
+        if self.stall_s is None or t is None:
+            return False
+        if self._anchor is None:
+            self._anchor = (t, H_BD)
+            return False
+        d_T, d_R = distances(H_BD, self._anchor[1])
+        if d_T > self.stall_m or d_R > self.stall_rad:
+            self._anchor = (t, H_BD)
+            return False
+        return t - self._anchor[0] >= self.stall_s
+
+    @property
+    def H_CT_goal(self) -> np.ndarray:
+        return self.path.H_CD[-1]
+
+    @property
+    def at_last_point(self) -> bool:
+        return self.l == len(self.path) - 1
+
+    def next_target(self, H_BC_hat: np.ndarray, H_BD: np.ndarray, H_BC_i: np.ndarray | None = None,
+                    t: float | None = None) -> np.ndarray:
+        """One cycle of Alg. 6 after the estimation step: the commanded pose `H_BD,d`.
+
+        H_BD: the measured pose of D (forward kinematics); H_BC_i: the particles as hole poses, needed
+        only with a local generator; t: the measurement time, for the stall rule.
+        """
+        H_CD_hat = se3.inv(H_BC_hat) @ H_BD
+        d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
+        reached = d_T < self.d_T_max and d_R < self.d_R_max
+        if not self.at_last_point and (reached or self._stalled(t, H_BD)):
+            self.n_stalled += not reached
+            self._anchor = None
+            self.l += 1  # reached: schedule the next point (line 13-14)
+        H_CT_l = self.path.H_CD[self.l]
+        if self.local is None or H_BC_i is None:
+            return H_BC_hat @ H_CT_l  # COMPUTENEXTMOTION: the path point placed at the estimate
+        return self.local.next_pose(H_BC_hat, H_BC_i, H_CT_l, H_BD)

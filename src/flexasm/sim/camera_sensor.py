@@ -1,0 +1,342 @@
+"""The fixed camera of Publication 4 in the simulated workcell (Sec. 6.1, Fig. 8).
+
+A monocular camera about 1.5 m above the table, 1620 x 1220 px, whose blob
+detector reports the centre of the hole opening at 18 Hz. Images come from
+MuJoCo's offscreen renderer with the render camera set to exactly the
+`PinholeCamera` the estimator uses; the detector is OpenCV on the RGB image,
+so it sees what a real camera would: occlusion by the arm and the held part
+included.
+
+MuJoCo renders no ambient occlusion, so a blind hole's floor is lit like the
+part's top face; for a hole more than its radius off the optical axis the
+floor's edge hides behind the rim on one side, and there floor and top face
+merge into one bright region. A real hole looks dark (its floor and walls see
+little of the room's light): the renderer paints that darkness as a dark cap
+just below the rim, the part's own cross-section there. It is scenery drawn from the part's
+geometry at its true pose, like the rest of the image; the detector only sees
+pixels, and anything above the hole (the peg, the arm) still hides it.
+
+Where offscreen rendering is unavailable (no OSMesa/EGL, or `render=False`)
+the sensor falls back to projecting the true hole centre with Gaussian pixel
+noise and the occlusion rule of Publication 4 Sec. 6.2; every such detection
+carries `fallback=True`, and `CameraSensor.mode` says which one runs.
+
+Only the simulator may use this module: the estimator sees the detections in
+`Measurement.detections`, never the ground truth used here.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import mujoco
+import numpy as np
+import trimesh
+
+from flexasm.errors import ConfigError
+from flexasm.estimation.camera import PinholeCamera
+from flexasm.geometry import se3
+from flexasm.robot.interface import CameraDetection
+from flexasm.sim.scenarios import TABLE_XY
+from flexasm.sim.view import RenderingUnavailable
+from flexasm.sim.workcell import Workcell
+
+
+# MuJoCo aborts the whole process when a second GL context is tried after one failed (measured with GLFW
+# and no display), so the first failure is remembered for the process, and GLFW without a display is not tried.
+_gl_failure: str | None = None
+
+
+def _gl_unavailable() -> str | None:
+    backend = os.environ.get("MUJOCO_GL", "").strip().lower()
+    no_display = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if platform.system() == "Linux" and backend in ("", "glfw") and no_display:
+        return f"MUJOCO_GL={backend or '(unset)'} needs a display"
+    return _gl_failure
+
+
+def looking_down(position) -> np.ndarray:
+    """H_BV of a camera at `position` whose optical axis points straight down (-z of B).
+
+    Vision frame V: x_V = x_B (image right), y_V = -y_B (image down), z_V = -z_B.
+    """
+    return se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.asarray(position, dtype=float))
+
+
+@dataclass(frozen=True)
+class CameraSensorConfig:
+    """Camera and detector settings; defaults from Publication 4 Sec. 6.1 unless noted."""
+
+    # 1.5 m above the table top, straight above the part area (Pub. 4: "mounted rigidly above the table at a
+    # distance of approx. 1.5 m").
+    H_BV: np.ndarray = field(default_factory=lambda: looking_down((TABLE_XY[0], TABLE_XY[1], 1.5)))
+    width: int = 1620  # px, Pub. 4 Sec. 6.1
+    height: int = 1220  # px, Pub. 4 Sec. 6.1
+    # flexasm's choice: 25 deg shows +-0.33 m across the short (y) side at the table top, so the +-0.25 m
+    # region around TABLE_XY, plus half a 140 mm block, stays in view. f = 610 / tan(12.5 deg) = 2751 px,
+    # 0.52 mm per px at the hole entrance (1.42 m away).
+    fovy_deg: float = 25.0
+    rate_hz: float = 18.0  # Hz, Pub. 4 Sec. 6.1 "the hole feature detector provides observations at 18 Hz"
+    fallback_sigma_px: float = 1.0  # px, fallback noise; flexasm's choice, about the rendered detector's error
+    occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2: the held part this close to the hole centre hides it
+    render: bool | None = None  # None: render when possible, else fall back; False: always fall back
+    # Detector: the aluminium part is unsaturated and bright; the table (beige), the arm (orange) and the
+    # floor (dark) are not. The hole opening is a hole in the part's top face.
+    part_max_saturation: int = 30  # of 255, HSV
+    part_min_value: int = 120  # of 255, HSV
+    min_hole_area_px: float = 200.0  # px^2, smaller holes in the mask are noise
+    min_solidity: float = 0.9  # area / convex-hull area: a hole cut by an occluder is not reported
+    dark_cap_depth: float = 0.5e-3  # m below the entrance C where the hole's darkness is painted
+    dark_cap_rgb: tuple[float, float, float] = (0.08, 0.08, 0.09)  # the look of a 60 mm deep blind hole
+
+    def __post_init__(self):
+        H = np.asarray(self.H_BV, dtype=float)
+        if H.shape != (4, 4) or not np.all(np.isfinite(H)) or not se3.is_rigid(H, atol=1e-6):
+            raise ConfigError("camera.H_BV", H.round(4).tolist() if H.size == 16 else H.shape,
+                              "is not a rigid 4x4 pose")
+        object.__setattr__(self, "H_BV", H)
+        if self.width < 1 or self.height < 1:
+            raise ConfigError("camera.width", (self.width, self.height), "needs a positive image size")
+        if not 0.0 < self.fovy_deg < 180.0:
+            raise ConfigError("camera.fovy_deg", self.fovy_deg, "must lie in (0, 180) deg")
+        if not self.rate_hz > 0:
+            raise ConfigError("camera.rate_hz", self.rate_hz, "must be > 0")
+        if not self.fallback_sigma_px >= 0 or not self.occlusion_px >= 0:
+            raise ConfigError("camera.fallback_sigma_px", (self.fallback_sigma_px, self.occlusion_px),
+                              "noise and occlusion radius must be >= 0")
+
+    def pinhole(self) -> PinholeCamera:
+        return PinholeCamera.from_fovy(self.H_BV, self.fovy_deg, self.width, self.height)
+
+
+class CameraSensor:
+    """Renders the workcell from the fixed camera and detects the hole centre.
+
+    `H_BCbar`: the nominal hole pose the program assumes, checked to be in
+    view before any run (default: the workcell's true pose at construction).
+    """
+
+    def __init__(self, workcell: Workcell, config: CameraSensorConfig, rng: np.random.Generator,
+                 H_BCbar: np.ndarray | None = None):
+        self.wc = workcell
+        self.cfg = config
+        self.rng = rng  # the fallback's pixel noise
+        self._camera = self.cfg.pinhole()
+        self._check_geometry(workcell.H_BC() if H_BCbar is None else np.asarray(H_BCbar, dtype=float))
+        self._period = 1.0 / self.cfg.rate_hz
+        self._next_t = 0.0
+        self.n_detections = 0
+        self.n_misses = 0  # images in which no hole was found (occluded, out of view)
+        self._renderer: mujoco.Renderer | None = None
+        # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
+        self._cap_C = _fan_triangles(hole_openings(workcell.cfg.env.mesh, -self.cfg.dark_cap_depth),
+                                     -self.cfg.dark_cap_depth)
+        self.mode: Literal["rendered", "fallback"] = "fallback"
+        self.mode_reason = "config.render is False"
+        if self.cfg.render is not False:
+            try:
+                self._renderer = self._make_renderer()
+                self.mode, self.mode_reason = "rendered", "offscreen rendering"
+            except RenderingUnavailable as e:
+                if self.cfg.render:
+                    raise
+                self.mode_reason = str(e)
+
+    @property
+    def camera(self) -> PinholeCamera:
+        """The camera model the estimator uses: the same intrinsics and pose as the rendered images."""
+        return self._camera
+
+    # -- configuration checks ------------------------------------------------------
+    def _check_geometry(self, H_BCbar: np.ndarray) -> None:
+        cam, table_z = self._camera, self.wc.cfg.table_top_z
+        if cam.H_BV[2, 3] <= table_z:
+            raise ConfigError("camera.H_BV", cam.H_BV[:3, 3].round(3).tolist(), f"is below the table top z={table_z} m")
+        if cam.H_BV[2, 2] >= 0.0:  # the optical axis z_V must point down, towards the table
+            raise ConfigError("camera.H_BV", cam.H_BV[:3, 2].round(3).tolist(),
+                              "optical axis looks away from the table")
+        uv = cam.project(H_BCbar[None, :3, 3])
+        if not (np.all(np.isfinite(uv)) and cam.in_view(uv)[0]):
+            raise ConfigError("camera.H_BV", H_BCbar[:3, 3].round(3).tolist(),
+                              f"the nominal hole centre projects to {uv[0].round(1).tolist()} px, "
+                              f"outside the {cam.width}x{cam.height} image")
+
+    # -- rendering -----------------------------------------------------------------
+    def _make_renderer(self) -> mujoco.Renderer:
+        m = self.wc.model
+        if self.cfg.width > m.vis.global_.offwidth or self.cfg.height > m.vis.global_.offheight:
+            raise ConfigError("camera.width", (self.cfg.width, self.cfg.height),
+                              f"exceeds the offscreen buffer {m.vis.global_.offwidth}x{m.vis.global_.offheight}")
+        global _gl_failure
+        hint = "install libosmesa6 and set MUJOCO_GL=osmesa before Python starts (mujoco reads it on import)"
+        if (why := _gl_unavailable()) is not None:
+            raise RenderingUnavailable(f"offscreen rendering unavailable ({why}); {hint}")
+        try:
+            renderer = mujoco.Renderer(m, height=self.cfg.height, width=self.cfg.width)
+        except Exception as e:  # no GL backend: OSMesa / EGL missing
+            _gl_failure = f"{type(e).__name__}: {e}"
+            raise RenderingUnavailable(f"offscreen rendering unavailable ({_gl_failure}); {hint}") from None
+        # Sites (C, T, D markers) are ground truth, not paint on the parts: hide them.
+        self._option = mujoco.MjvOption()
+        self._option.sitegroup[:] = 0
+        return renderer
+
+    def render(self) -> np.ndarray:
+        """(height, width, 3) uint8 RGB image of the workcell's current state."""
+        if self._renderer is None:
+            raise RenderingUnavailable(f"camera runs in fallback mode: {self.mode_reason}")
+        r, cam = self._renderer, self._camera
+        r.update_scene(self.wc.data, scene_option=self._option)
+        # No hard shadows: a workcell camera is lit diffusely, and the arm's sharp shadow across the part
+        # would cut the hole out of the part's region. It also saves the shadow-map pass.
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        # Overwrite the OpenGL camera (both stereo eyes) with the pinhole model: pose, then an off-axis
+        # frustum whose near-plane edges are the image borders, x = n (u - cx) / fx, y_gl = -n (v - cy) / fy.
+        n, W, H = 0.05, cam.width, cam.height
+        for gl in r.scene.camera:
+            gl.pos[:] = cam.H_BV[:3, 3]
+            gl.forward[:] = cam.H_BV[:3, 2]  # z_V, the optical axis
+            gl.up[:] = -cam.H_BV[:3, 1]  # OpenGL's up is the image's -y
+            gl.orthographic = 0
+            gl.frustum_near, gl.frustum_far = n, 10.0
+            gl.frustum_center = n * (0.5 * W - cam.cx) / cam.fx
+            gl.frustum_width = n * 0.5 * W / cam.fx
+            gl.frustum_top = n * cam.cy / cam.fy
+            gl.frustum_bottom = -n * (H - cam.cy) / cam.fy
+        self._add_dark_cap(r.scene)
+        return r.render()
+
+    def _add_dark_cap(self, scene: mujoco.MjvScene) -> None:
+        H_BC = self.wc.H_BC()
+        tri_B = self._cap_C @ H_BC[:3, :3].T + H_BC[:3, 3]  # (k, 3, 3)
+        rgba = np.array([*self.cfg.dark_cap_rgb, 1.0], dtype=np.float32)
+        n = H_BC[:3, 2]
+        for a, b, c in tri_B[: scene.maxgeom - scene.ngeom]:
+            g = scene.geoms[scene.ngeom]
+            # mjGEOM_TRIANGLE draws (0,0,0), (size0,0,0), (0,size1,0) in the geom frame: with unit sizes and
+            # the frame's columns (b - a, c - a, n) its corners are a, b, c.
+            mat = np.column_stack([b - a, c - a, n])
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_TRIANGLE, np.array([1.0, 1.0, 0.0]), a, mat.ravel(), rgba)
+            g.specular = 0.0
+            g.shininess = 0.0
+            scene.ngeom += 1
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- detection -----------------------------------------------------------------
+    def detect(self, image: np.ndarray, t: float) -> CameraDetection | None:
+        """Centre of the hole opening in an RGB image, or None where no whole hole is visible.
+
+        The part's top face is a bright, unsaturated region; the opening is a
+        hole in it (`RETR_CCOMP` lists such holes as child contours). The hole's
+        walls and floor show inside it, so its outer boundary is the rim of the
+        opening, and the centroid of that contour is the projection of the
+        opening's centre C (a circle parallel to the image plane projects to a
+        circle about the projected centre). Blob centre as in Pub. 4 Sec. 4.5 ("the center of the area").
+        """
+        cfg = self.cfg
+        hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
+        mask = ((hsv[:, :, 1] <= cfg.part_max_saturation) & (hsv[:, :, 2] >= cfg.part_min_value)).astype(np.uint8)
+        contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        best, best_area = None, cfg.min_hole_area_px
+        for c, (_, _, _, parent) in zip(contours, hierarchy[0] if hierarchy is not None else ()):
+            if parent < 0:
+                continue  # an outer boundary, not a hole in a part
+            area = cv2.contourArea(c)
+            if area < best_area:
+                continue
+            hull = cv2.contourArea(cv2.convexHull(c))
+            if hull > 0 and area / hull >= cfg.min_solidity:
+                best, best_area = c, area
+        if best is None:
+            return None
+        mom = cv2.moments(best)
+        # Contour points are pixel indices; pixel (i, j) covers [i, i+1) x [j, j+1) in the model's coordinates.
+        return CameraDetection(t=float(t), u=mom["m10"] / mom["m00"] + 0.5, v=mom["m01"] / mom["m00"] + 0.5)
+
+    def detect_fallback(self, t: float) -> CameraDetection | None:
+        """The true hole centre projected, with Gaussian pixel noise; None if out of view or occluded.
+
+        Occlusion as in Pub. 4 Sec. 6.2: the held part's frame D projects within
+        `occlusion_px` of the hole centre. (The arm itself is not modelled here.)
+        """
+        cam = self._camera
+        uv = cam.project(self.wc.H_BC()[None, :3, 3])
+        uv_D = cam.project(self.wc.H_BD()[None, :3, 3])
+        if not (np.all(np.isfinite(uv)) and cam.in_view(uv)[0]):
+            return None
+        if np.all(np.isfinite(uv_D)) and np.linalg.norm(uv - uv_D) < self.cfg.occlusion_px:
+            return None
+        u, v = uv[0] + self.rng.normal(0.0, self.cfg.fallback_sigma_px, 2)
+        return CameraDetection(t=float(t), u=float(u), v=float(v), fallback=True)
+
+    def maybe_detect(self, t: float) -> CameraDetection | None:
+        """A detection from an image taken now, if 1/rate_hz has passed since the last image."""
+        if t + 1e-9 < self._next_t:
+            return None
+        # Keep the phase (18 images per simulated second at any sample rate); after a long pause restart.
+        self._next_t = self._next_t + self._period if self._next_t + self._period > t else t + self._period
+        det = self.detect(self.render(), t) if self.mode == "rendered" else self.detect_fallback(t)
+        if det is None:
+            self.n_misses += 1
+        else:
+            self.n_detections += 1
+        return det
+
+
+def _section_loops(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
+    """Closed loops (each (n, 2)) of the mesh's cross-section with the plane at height z."""
+    segs = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z])[:, :, :2]
+
+    def key(p):  # segment ends meet at identical points; rounding makes them hashable
+        return (round(float(p[0]), 7), round(float(p[1]), 7))
+
+    at: dict[tuple, list[int]] = {}
+    for i, (a, b) in enumerate(segs):
+        at.setdefault(key(a), []).append(i)
+        at.setdefault(key(b), []).append(i)
+    unused, loops = set(range(len(segs))), []
+    while unused:
+        i = unused.pop()
+        loop, cur = [segs[i][0]], key(segs[i][1])
+        while True:
+            nxt = [j for j in at[cur] if j in unused]
+            if not nxt:
+                break
+            unused.discard(nxt[0])
+            a, b = segs[nxt[0]]
+            p = b if key(a) == cur else a
+            loop.append(a if key(a) == cur else b)
+            cur = key(p)
+        loops.append(np.array(loop))
+    return loops
+
+
+def hole_openings(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
+    """Outlines (n, 2) of the openings of a part's cross-section at height z: loops inside another loop."""
+    loops = _section_loops(mesh, z)
+    out = []
+    for i, loop in enumerate(loops):
+        c = tuple(float(v) for v in loop.mean(axis=0))
+        inside = (cv2.pointPolygonTest(other.astype(np.float32), c, False) > 0 for j, other in enumerate(loops) if j != i)
+        if any(inside):
+            out.append(loop)
+    return out
+
+
+def _fan_triangles(openings: list[np.ndarray], z: float) -> np.ndarray:
+    """(k, 3, 3) triangles filling each opening as a fan about its centroid (fine for star-shaped openings)."""
+    tris = []
+    for loop in openings:
+        c = loop.mean(axis=0)
+        for a, b in zip(loop, np.roll(loop, -1, axis=0)):
+            ccw = (a[0] - c[0]) * (b[1] - c[1]) - (a[1] - c[1]) * (b[0] - c[0]) > 0  # faces +z_C, up
+            tris.append([[*c, z], [*a, z], [*b, z]] if ccw else [[*c, z], [*b, z], [*a, z]])
+    return np.array(tris, dtype=float).reshape(-1, 3, 3)

@@ -1,0 +1,113 @@
+"""Run the adaptive InsertPart skill in the workcell and evaluate it against ground truth.
+
+The skill gets the `SimRobot` as a `RobotInterface`; ground truth is read here,
+after and beside the skill, never by it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from flexasm.geometry import se3
+from flexasm.robot.interface import Measurement
+from flexasm.sim.robot import GroundTruth, SimRobot
+from flexasm.sim.run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
+from flexasm.sim.scenarios import Scenario, get_scenario
+from flexasm.sim.workcell import SensorConfig, Workcell
+from flexasm.skills.base import SkillMode, TimingMode
+from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
+
+# What the robot program is told about each scenario's hole (Publication 5 Table I where it applies).
+DEFAULT_UNCERTAINTY = {
+    "round-peg": Uncertainty("uniform", (20e-3, 20e-3, 5e-3)),  # Pub. 5: 40 x 40 x 10 mm
+    "profile-fixture": Uncertainty("uniform", (10e-3, 10e-3, 10e-3)),  # Pub. 2: a 20 mm cube
+    "square-peg": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
+    "round-in-square": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
+}
+
+
+@dataclass
+class InsertRun:
+    """The outcome of one simulated adaptive insertion (evaluation with ground truth)."""
+
+    scenario: str
+    strategy: str
+    timing_mode: str
+    success: bool
+    outcome: str
+    reason: str
+    execution_time_s: float
+    final_position_error_mm: float
+    final_rotation_error_deg: float
+    estimate_error_mm: float  # |estimated - true hole position|
+    max_contact_force_n: float
+    offset_mm: list[float]
+    seed: int
+    wall_s: float
+    details: dict = field(default_factory=dict)
+    recording: str | None = None
+
+    def summary(self) -> dict:
+        """The machine-readable line of `flexasm insert --json`."""
+        keys = ("scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
+                "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm")
+        return {k: getattr(self, k) for k in keys}
+
+
+def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: InsertConfig = InsertConfig(),
+                  uncertainty: Uncertainty | None = None, seed: int = 0, timing: TimingMode = TimingMode.REALTIME,
+                  record: Path | None = None, sensor: SensorConfig | None = None,
+                  progress: Callable[[dict], None] | None = None, contact=None) -> tuple[InsertRun, InsertPart, list]:
+    """One adaptive insertion with the hole at `offset_mm` (x, y, z[, alpha, beta, gamma deg]) from nominal."""
+    off = np.zeros(6)
+    off[: len(offset_mm)] = np.asarray(offset_mm, dtype=float)
+    x = np.concatenate([off[:3] * 1e-3, np.deg2rad(off[3:])])
+    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    inst = sc.build(offset=x, sensor=sensor)
+    unc = uncertainty or DEFAULT_UNCERTAINTY.get(sc.name, Uncertainty())
+    wc_cfg = inst.workcell
+    path = None if config.strategy == "locally-guided" else inst.path
+    skill = InsertPart(wc_cfg.held, wc_cfg.env, wc_cfg.arm.robot_model(), inst.H_BCbar, unc, inst.H_CT, config,
+                       path=path, contact=contact, seed=seed)
+    skill.check()  # before anything runs: the parts fit, the uncertainty suits the strategy
+    wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose()))
+    writer = None
+    if record is not None:
+        from flexasm.robot.recording import RecordingWriter
+
+        writer = RecordingWriter(record, recording_meta(inst, seed), overwrite=True)
+    truth: list[tuple[float, np.ndarray, np.ndarray, float]] = []
+
+    def on_sample(m: Measurement, gt: GroundTruth) -> None:
+        truth.append((m.t, gt.H_BC, gt.H_BD, gt.contact_force))
+        if writer is not None:
+            writer.add_measurement(m)
+            writer.add_ground_truth(m.t, gt.H_BC, gt.H_BD, gt.contact_force)
+
+    robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample)
+    wall0 = time.perf_counter()
+    try:
+        res = skill.run(robot, SkillMode.SIMULATE, timing, progress=progress)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    wall = time.perf_counter() - wall0
+    if writer is not None:
+        writer.close()
+    gt = robot.latest_ground_truth
+    e_p, e_r = pose_error(gt.H_BC, inst.H_CT, gt.H_BD)
+    H_BC_hat = np.asarray(res.details["H_BC_hat"])
+    e_est = 1e3 * float(np.linalg.norm(H_BC_hat[:3, 3] - gt.H_BC[:3, 3]))
+    success = res.succeeded and e_p < POSITION_TOL_MM and e_r < ROTATION_TOL_DEG
+    run = InsertRun(scenario=sc.name, strategy=config.strategy, timing_mode=timing.value, success=bool(success),
+                    outcome=res.outcome.value, reason=res.reason, execution_time_s=res.duration_s,
+                    final_position_error_mm=e_p, final_rotation_error_deg=e_r, estimate_error_mm=e_est,
+                    max_contact_force_n=robot.max_contact_force, offset_mm=off.tolist(), seed=seed, wall_s=wall,
+                    details=res.details, recording=str(record) if record is not None else None)
+    return run, skill, truth

@@ -1,0 +1,160 @@
+"""Insertion scenario files (YAML): a user's own parts, poses, uncertainty and strategy.
+
+Schema and an example: docs/scenario-files.md. Lengths are in mm and angles in
+deg in the file (as the papers list them), SI inside. Unknown keys, wrong types
+and impossible values are refused with the field's path, before anything runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from flexasm.errors import ConfigError, FlexasmError, InputFileError
+from flexasm.estimation.offline import EstimatorConfig
+from flexasm.geometry import parts, se3
+from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
+from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario
+from flexasm.skills.insert import InsertConfig, Uncertainty
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseSpec(_Strict):
+    xyz_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_zyx_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # alpha, beta, gamma (eq. 3.47)
+
+    def H(self) -> np.ndarray:
+        x = np.r_[np.asarray(self.xyz_mm) * 1e-3, np.deg2rad(self.euler_zyx_deg)]
+        return se3.pose_from_state(x)
+
+
+class PartSpec(_Strict):
+    """A parametric part of flexasm (`part` + `params`) or a mesh file (`mesh`, metres or mm)."""
+
+    part: str | None = None
+    params: dict[str, float] = Field(default_factory=dict)
+    mesh: Path | None = None
+
+    def build(self, kind: str, frames: dict[str, np.ndarray] | None, base: Path):
+        if (self.part is None) == (self.mesh is None):
+            raise ConfigError(f"{kind}", {"part": self.part, "mesh": self.mesh}, "give exactly one of 'part' or 'mesh'")
+        if self.part is not None:
+            return parts.get_part(self.part, **self.params)
+        path = self.mesh if self.mesh.is_absolute() else base / self.mesh
+        return parts.mesh_part(path, kind="peg" if kind == "held" else "hole", frames=frames)
+
+
+class UncertaintySpec(_Strict):
+    kind: Literal["uniform", "gaussian"] = "uniform"
+    position_mm: tuple[float, float, float] = (10.0, 10.0, 5.0)  # half widths (uniform) or sigma (gaussian)
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("position_mm", "rotation_deg")
+    @classmethod
+    def _non_negative(cls, v):
+        if any(x < 0 for x in v):
+            raise ValueError("must be >= 0")
+        return v
+
+    def build(self) -> Uncertainty:
+        return Uncertainty(self.kind, tuple(np.asarray(self.position_mm) * 1e-3), tuple(np.deg2rad(self.rotation_deg)))
+
+
+class InsertScenarioSpec(_Strict):
+    name: str = "custom"
+    base: str | None = None  # a built-in scenario to start from (flexasm sim run --help lists them)
+    held: PartSpec | None = None
+    environment: PartSpec | None = None
+    grasp_H_AD: PoseSpec | None = None  # D in the flange frame A
+    nominal_pose: PoseSpec | None = None  # H_BCbar, what the program assumes
+    goal_H_CT: PoseSpec | None = None  # default: the environment part's frame T
+    true_offset: PoseSpec = PoseSpec()  # simulation only: H_CbarC of the real hole
+    uncertainty: UncertaintySpec | None = None
+    strategy: Literal["tilt-and-align", "locally-guided", "combined"] = "combined"
+    estimator: dict[str, Any] = Field(default_factory=dict)  # EstimatorConfig fields (SI units)
+    skill: dict[str, Any] = Field(default_factory=dict)  # InsertConfig fields (SI units)
+
+
+@dataclass(frozen=True)
+class LoadedScenario:
+    """Everything `run_insertion` needs, from a name or a file."""
+
+    name: str
+    scenario: Scenario
+    offset_mm_deg: tuple[float, ...]
+    uncertainty: Uncertainty
+    config: InsertConfig
+
+
+def _overrides(cls, values: dict, field_name: str):
+    known = {f.name for f in fields(cls)}
+    for k in values:
+        if k not in known:
+            raise ConfigError(f"{field_name}.{k}", values[k], f"unknown setting (known: {', '.join(sorted(known))})")
+    return values
+
+
+def load_scenario(name_or_file: str, strategy: str | None = None) -> LoadedScenario:
+    """A built-in scenario name (with the publications' uncertainty) or a YAML scenario file."""
+    if name_or_file in SCENARIOS:
+        cfg = InsertConfig() if strategy is None else InsertConfig(strategy=strategy)
+        return LoadedScenario(name_or_file, get_scenario(name_or_file), (0.0,) * 6,
+                              DEFAULT_UNCERTAINTY.get(name_or_file, Uncertainty()), cfg)
+    path = Path(name_or_file)
+    if not path.exists():
+        raise ConfigError("--scenario", name_or_file,
+                          f"is neither a file nor a built-in scenario ({', '.join(SCENARIOS)})")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise InputFileError(path, f"not valid YAML ({' '.join(str(e).split())})") from None
+    if not isinstance(raw, dict):
+        raise InputFileError(path, "must hold a mapping of scenario fields")
+    try:
+        spec = InsertScenarioSpec.model_validate(raw)
+    except ValidationError as e:
+        first = e.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        raise InputFileError(path, f"field {loc}: {first['msg']} (got {first.get('input')!r})") from None
+    try:
+        return _from_spec(spec, path.parent, strategy)
+    except FlexasmError as e:
+        raise InputFileError(path, str(e)) from None
+
+
+def _from_spec(spec: InsertScenarioSpec, base_dir: Path, strategy: str | None) -> LoadedScenario:
+    base = get_scenario(spec.base) if spec.base else None
+    goal = spec.goal_H_CT.H() if spec.goal_H_CT else None
+    if base is None and (spec.held is None or spec.environment is None):
+        raise ConfigError("held/environment", None, "both parts are needed unless 'base' names a built-in scenario")
+    held = spec.held.build("held", None, base_dir) if spec.held else base.held()
+    if spec.environment is not None:
+        frames = None if goal is None else {"C": np.eye(4), "T": goal}
+        env = spec.environment.build("environment", frames, base_dir)
+    else:
+        env = base.env()
+    if goal is not None:
+        env = replace(env, frames={**env.frames, "T": goal})
+    if "T" not in env.frames:
+        raise ConfigError("goal_H_CT", None, "the environment part has no frame T: give goal_H_CT")
+    sc = Scenario(spec.name, f"scenario file {spec.name}", held=lambda: held, env=lambda: env,
+                  twist=base.twist if base else False,
+                  H_BCbar=spec.nominal_pose.H() if spec.nominal_pose else None,
+                  H_AD=spec.grasp_H_AD.H() if spec.grasp_H_AD else None)
+    est = EstimatorConfig(**_overrides(EstimatorConfig, {"n": 320, **spec.estimator}, "estimator"))
+    skill = _overrides(InsertConfig, spec.skill, "skill")
+    cfg = InsertConfig(**{"strategy": strategy or spec.strategy, "estimator": est, **skill})
+    if spec.uncertainty is not None:
+        unc = spec.uncertainty.build()
+    else:
+        unc = DEFAULT_UNCERTAINTY.get(spec.base, Uncertainty()) if spec.base else Uncertainty()
+    off = tuple(spec.true_offset.xyz_mm) + tuple(spec.true_offset.euler_zyx_deg)
+    return LoadedScenario(spec.name, sc, off, unc, cfg)

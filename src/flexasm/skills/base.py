@@ -1,0 +1,69 @@
+"""Skill base: one object-centric robot skill, run in one of three modes (DESIGN.md).
+
+- execute: on a robot (real or simulated) through `RobotInterface`, commands sent;
+- simulate: the same loop on a simulated robot, so a plan can be validated first; results are
+  labelled as simulated, and the timing mode (lockstep or realtime) is part of the result;
+- observe: the estimator follows what someone else does with the arm; no command is sent.
+
+A skill ends with a typed outcome (an Enum) and a result carrying the reason.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+from flexasm.robot.interface import RobotInterface
+
+
+class SkillMode(enum.Enum):
+    EXECUTE = "execute"
+    SIMULATE = "simulate"
+    OBSERVE = "observe"
+
+
+class TimingMode(enum.Enum):
+    """How simulated time relates to the estimator's compute time (simulate mode only).
+
+    lockstep: the simulation waits for the estimator (every measurement is filtered);
+    realtime: simulated time advances by the measured compute time of each cycle, the arm moving on
+    under its last command meanwhile, so a slow estimator costs what it would on a real arm.
+    On a real arm time is always real.
+    """
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
+class SkillOutcome(enum.Enum):
+    SUCCEEDED = "succeeded"  # the stop criterion was met
+    ROBOT_STOPPED = "robot_stopped"  # the arm stopped on a force or torque limit
+    NO_PROGRESS = "no_progress"  # the estimated distance to the goal did not shrink for a set time
+    ESTIMATOR_COLLAPSED = "estimator_collapsed"  # no particle explains the measurements any more
+    TIMEOUT = "timeout"  # the time budget of the skill ran out
+    OBSERVED = "observed"  # observe mode: the measurements ended or the budget ran out
+
+
+@dataclass
+class SkillResult:
+    skill: str
+    mode: SkillMode
+    timing_mode: TimingMode | None
+    outcome: SkillOutcome
+    reason: str
+    duration_s: float  # robot time from the first to the last measurement
+    details: dict = field(default_factory=dict)
+
+    @property
+    def succeeded(self) -> bool:
+        return self.outcome is SkillOutcome.SUCCEEDED
+
+
+class Skill(ABC):
+    name: str = "skill"
+
+    @abstractmethod
+    def run(self, robot: RobotInterface, mode: SkillMode = SkillMode.EXECUTE,
+            timing: TimingMode | None = None) -> SkillResult:
+        """Run the skill on `robot` in `mode` (the timing mode applies to simulate mode)."""

@@ -1,0 +1,279 @@
+"""InsertPart: insert the held part into the environment part, steered by the tactile estimate.
+
+The skill runs the particle filter online on the robot's measurements (q, tau_ext)
+and commands Cartesian impedance set-points from the estimate:
+
+- `tilt-and-align`: the adaptive path executor (Alg. 6) along Publication 4's T-bar;
+- `locally-guided`: Alg. 7 alone, towards the goal frame T (Publication 5);
+- `combined`: Alg. 6 along T-bar, each step computed by Alg. 7 (dissertation Sec. 3.6.2).
+
+It sees only `RobotInterface`, its own robot model, the two parts and the nominal
+pose with its uncertainty; it never reads the simulator.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Literal
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+from flexasm.geometry import se3
+from flexasm.geometry.parts import Part
+from flexasm.motion.adaptive import AdaptivePathExecutor, LocallyGuidedGenerator
+from flexasm.motion.path import ObjectCentricPath, tilt_and_align_path
+from flexasm.robot.interface import ImpedanceCommand, Measurement, Oscillation, RobotInterface, RobotStatus
+from flexasm.robot.kinematics import RobotModel
+from flexasm.skills.base import Skill, SkillMode, SkillOutcome, SkillResult, TimingMode
+
+Strategy = Literal["tilt-and-align", "locally-guided", "combined"]
+STRATEGIES: tuple[str, ...] = ("tilt-and-align", "locally-guided", "combined")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """What the program knows about the hole: the nominal pose is off by an unknown x (eq. 3.47).
+
+    kind: "uniform" (box of half widths) or "gaussian" (standard deviations); position in m,
+    rotation (alpha, beta, gamma ZYX) in rad; `offset` shifts the distribution's centre.
+    A rotation of zero keeps the estimator's state to the position (3-D).
+    """
+
+    kind: Literal["uniform", "gaussian"] = "uniform"
+    position: tuple[float, float, float] = (10e-3, 10e-3, 5e-3)
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.kind not in ("uniform", "gaussian"):
+            raise ConfigError("uncertainty.kind", self.kind, "must be 'uniform' or 'gaussian'")
+        for name in ("position", "rotation"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ConfigError(f"uncertainty.{name}", getattr(self, name), "needs 3 finite values >= 0")
+        if len(self.offset) not in (3, 6) or not np.all(np.isfinite(self.offset)):
+            raise ConfigError("uncertainty.offset", self.offset, "needs 3 or 6 finite values")
+
+    @property
+    def has_rotation(self) -> bool:
+        return bool(np.any(np.asarray(self.rotation) > 0))
+
+    def estimator_config(self, base: EstimatorConfig) -> EstimatorConfig:
+        off = np.zeros(6)
+        off[: len(self.offset)] = self.offset
+        if self.has_rotation:
+            # The filter's diffusion needs a non-zero spread in every variable it carries.
+            return replace(base, state="pose", init=self.kind, init_offset=tuple(off),
+                           init_half_width=tuple(self.position) + tuple(self.rotation))
+        return replace(base, state="position", init=self.kind, init_offset=tuple(off[:3]),
+                       init_half_width=tuple(self.position))
+
+
+# Publication 5: N = 320 samples, the bridge test, the rest as Publication 2.
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320)
+
+
+@dataclass(frozen=True)
+class InsertConfig:
+    strategy: Strategy = "tilt-and-align"
+    estimator: EstimatorConfig = PUB5_ESTIMATOR
+    command_rate_hz: float = 5.0  # Publications 4 and 5
+    stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # Pub. 4 Table 1
+    oscillation: Oscillation = field(default_factory=Oscillation)  # Pub. 4 Table 1 (Pub. 5: round peg)
+    d_T_max: float = 5e-3  # m, Pub. 4 Table 1
+    d_R_max: float = np.deg2rad(5.0)  # rad, Pub. 4 Table 1
+    # Alg. 7: Publication 5 tuned r_m and f by hand and gives no values. r_m bounds the step of one
+    # command (5 mm at 5 Hz is 25 mm/s, about the arm's 20 mm/s); f = 0.05 m/rad weighs 1 deg like 0.9 mm.
+    r_m: float = 5e-3
+    f: float = 0.05
+    goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
+    no_progress_s: float = 20.0  # s without the estimated goal distance shrinking by progress_m
+    progress_m: float = 1.0e-3
+    collapse_steps: int = 10  # consecutive updates no particle could explain
+    timeout_s: float = 120.0
+    overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
+    hist_range: float = 25e-3  # m, +- range of the sample-evolution histograms
+    hist_bins: int = 100
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
+        for name in ("command_rate_hz", "goal_tolerance", "no_progress_s", "timeout_s", "progress_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        if self.collapse_steps < 1:
+            raise ConfigError("collapse_steps", self.collapse_steps, "must be >= 1")
+
+
+@dataclass
+class InsertTrace:
+    """What the skill saw and did, per filter step (for reports; no ground truth)."""
+
+    t: list[float] = field(default_factory=list)
+    x_hat: list[np.ndarray] = field(default_factory=list)  # estimated offset state
+    spread: list[np.ndarray] = field(default_factory=list)
+    ess: list[float] = field(default_factory=list)
+    goal_distance: list[float] = field(default_factory=list)  # m, estimated |D - T-hat|
+    compute_s: list[float] = field(default_factory=list)
+    path_index: list[int] = field(default_factory=list)
+    H_BD: list[np.ndarray] = field(default_factory=list)  # measured (forward kinematics)
+    H_BT_hat: list[np.ndarray] = field(default_factory=list)
+    cmd_t: list[float] = field(default_factory=list)
+    cmd_H_BD: list[np.ndarray] = field(default_factory=list)
+    histograms: list[np.ndarray] = field(default_factory=list)  # (d, bins) per step
+    hist_edges: np.ndarray | None = None
+
+
+class InsertPart(Skill):
+    name = "insert_part"
+
+    def __init__(self, held: Part, env: Part, robot_model: RobotModel, H_BCbar: np.ndarray,
+                 uncertainty: Uncertainty = Uncertainty(), H_CT: np.ndarray | None = None,
+                 config: InsertConfig = InsertConfig(), path: ObjectCentricPath | None = None,
+                 contact=None, seed: int = 0):
+        self.held, self.env = held, env
+        self.robot_model = robot_model
+        self.H_BCbar = np.asarray(H_BCbar, dtype=float)
+        if self.H_BCbar.shape != (4, 4) or not se3.is_rigid(self.H_BCbar, atol=1e-6):
+            raise ConfigError("H_BCbar", self.H_BCbar.shape, "must be a rigid 4x4 pose")
+        self.uncertainty = uncertainty
+        self.H_CT = np.asarray(env.frames["T"] if H_CT is None else H_CT, dtype=float)
+        self.config = config
+        self.estimator_config = uncertainty.estimator_config(config.estimator)
+        depth = -float(self.H_CT[2, 3])
+        if path is None and config.strategy != "locally-guided":
+            path = tilt_and_align_path(depth, overshoot=config.overshoot, twist=False)
+        if config.strategy == "locally-guided":
+            path = ObjectCentricPath(self.H_CT[None])
+        self.path = path.interpolated() if len(path) > 1 else path
+        self.contact = contact if contact is not None else build_contact_model(held, env, self.estimator_config)
+        self.seed = seed
+        self.trace = InsertTrace()
+
+    # Lateral uncertainty each strategy is built for: T-bar sweeps 10 mm to each side of the estimate
+    # (Publication 4, after vision); the locally guided search was shown from +-20 mm (Publication 5).
+    MAX_LATERAL = {"tilt-and-align": 10e-3, "combined": 25e-3, "locally-guided": 25e-3}
+
+    def check(self) -> None:
+        """Refuse, before the run, what cannot work: parts that do not fit, an uncertainty too large."""
+        up = se3.make_pose(np.eye(3), np.array([0.0, 0.0, 1e-3]))
+        d = float(self.contact.query((up @ self.H_CT)[None]).distance[0])
+        if d > 0.2e-3:
+            raise ConfigError("goal_H_CT", np.round(1e3 * self.H_CT[:3, 3], 2).tolist(),
+                              f"the held part cannot reach the goal: 1 mm above it, it still penetrates the "
+                              f"environment part by {1e3 * d:.2f} mm (do the meshes fit each other?)")
+        u = self.uncertainty
+        lateral = max(u.position[:2]) * (3.0 if u.kind == "gaussian" else 1.0)
+        limit = self.MAX_LATERAL[self.config.strategy]
+        if lateral > limit:
+            raise ConfigError("uncertainty.position", [round(1e3 * p, 2) for p in u.position],
+                              f"{1e3 * lateral:.1f} mm sideways is more than strategy {self.config.strategy!r} "
+                              f"handles ({1e3 * limit:.0f} mm)")
+
+    def start_pose(self) -> np.ndarray:
+        """Where the arm should be before the skill starts: the first path point at the nominal pose."""
+        if self.config.strategy == "locally-guided":
+            # Publication 5 starts above the assumed hole; above the uncertainty along its axis.
+            return self.H_BCbar @ se3.make_pose(np.eye(3), np.array([0.0, 0.0, 2 * self.uncertainty.position[2] + 5e-3])) @ \
+                se3.make_pose(self.H_CT[:3, :3], np.zeros(3))
+        return self.H_BCbar @ self.path.H_CD[0]
+
+    def run(self, robot: RobotInterface, mode: SkillMode = SkillMode.EXECUTE,
+            timing: TimingMode | None = TimingMode.REALTIME,
+            progress: Callable[[dict], None] | None = None) -> SkillResult:
+        cfg = self.config
+        rng = np.random.default_rng(self.seed)
+        H_AD = robot.H_AD
+        est = Estimator.create(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, rng)
+        local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
+        exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local)
+        tr = self.trace = InsertTrace()
+        d = est.evaluator.state.dim
+        tr.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1) for _ in range(d)])
+        period = 1.0 / cfg.command_rate_hz
+        m = robot.measure()
+        t0 = m.t
+        next_cmd = t0
+        best, t_best = np.inf, t0
+        rejected = 0
+        n_cmd = 0
+        outcome, reason = None, ""
+        while outcome is None:
+            c0 = time.perf_counter()
+            collapsed_before = est.filter.n_collapsed
+            diag = est.filter.step(m)
+            rejected = rejected + 1 if est.filter.n_collapsed > collapsed_before else 0
+            H_BC_hat = est.H_BC_hat()
+            H_BD = self.robot_model.fk(m.q, H_AD)
+            H_BT_hat = H_BC_hat @ self.H_CT
+            dist = float(np.linalg.norm(H_BD[:3, 3] - H_BT_hat[:3, 3]))
+            if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd:
+                target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
+                robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
+                n_cmd += 1
+                next_cmd += period
+                tr.cmd_t.append(m.t)
+                tr.cmd_H_BD.append(target)
+            compute = time.perf_counter() - c0
+            if diag is not None:
+                x = est.mean()
+                tr.t.append(m.t)
+                tr.x_hat.append(x)
+                tr.spread.append(diag.spread)
+                tr.ess.append(diag.ess)
+                tr.goal_distance.append(dist)
+                tr.compute_s.append(compute)
+                tr.path_index.append(exe.l)
+                tr.H_BD.append(H_BD)
+                tr.H_BT_hat.append(H_BT_hat)
+                X = est.filter.X
+                tr.histograms.append(np.stack([np.histogram(X[:, j], bins=tr.hist_edges[j])[0] for j in range(d)]))
+            if progress is not None:
+                progress({"t": m.t - t0, "phase": f"path point {exe.l + 1}/{len(self.path)}",
+                          "goal_distance_mm": 1e3 * dist, "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
+                          "ess": diag.ess if diag else None})
+            # Ending conditions, most specific first.
+            if dist < best - cfg.progress_m:
+                best, t_best = dist, m.t
+            if robot.status is not RobotStatus.OK:
+                outcome, reason = SkillOutcome.ROBOT_STOPPED, robot.status.value
+            elif mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance:
+                outcome, reason = SkillOutcome.SUCCEEDED, f"estimated goal distance {1e3 * dist:.2f} mm"
+            elif rejected >= cfg.collapse_steps:
+                outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
+            elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE:
+                outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated goal distance stuck at {1e3 * dist:.1f} mm "
+                                                              f"for {cfg.no_progress_s:.0f} s")
+            elif m.t - t0 > cfg.timeout_s:
+                outcome = SkillOutcome.OBSERVED if mode is SkillMode.OBSERVE else SkillOutcome.TIMEOUT
+                reason = f"{cfg.timeout_s:.0f} s"
+            if outcome is not None:
+                break
+            # The next measurement: in realtime mode the arm moved on while we computed.
+            t_due = m.t + (compute if timing is TimingMode.REALTIME else 0.0)
+            m = robot.measure()
+            while m.t + 1e-9 < t_due and robot.status is RobotStatus.OK:
+                m = robot.measure()
+            if robot.status is RobotStatus.ENDED:
+                outcome, reason = SkillOutcome.OBSERVED, "the measurements ended"
+        x_hat = est.mean()
+        compute = np.array(tr.compute_s) if tr.compute_s else np.array([np.nan])
+        details = {
+            "strategy": cfg.strategy,
+            "n_commands": n_cmd,
+            "n_filter_steps": len(tr.t),
+            "estimate_x": x_hat.tolist(),
+            "H_BC_hat": est.H_BC_hat().tolist(),
+            "estimated_goal_distance_mm": 1e3 * dist,
+            "median_compute_ms": 1e3 * float(np.median(compute)),
+            "max_compute_ms": 1e3 * float(np.max(compute)),
+            "n_rejected_updates": est.filter.n_collapsed,
+            "path_points_reached": exe.l,
+            "path_points": len(self.path),
+            "path_points_stalled": exe.n_stalled,
+        }
+        return SkillResult(self.name, mode, timing, outcome, reason, m.t - t0, details)

@@ -1,0 +1,112 @@
+"""Adaptive path executor (Alg. 6) and locally guided generator (Alg. 7, Publication 5 eq. 1-9)."""
+
+import numpy as np
+import pytest
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+from flexasm.motion.adaptive import AdaptivePathExecutor, LocallyGuidedGenerator, distances
+from flexasm.motion.path import ObjectCentricPath
+
+
+def T(x, y, z, euler=(0.0, 0.0, 0.0)):
+    return se3.pose_from_state(np.r_[x, y, z, euler])
+
+
+def straight_path():
+    return ObjectCentricPath(np.stack([T(0, 0, 0.02), T(0, 0, 0.01), T(0, 0, 0.0), T(0, 0, -0.01)]))
+
+
+def test_executor_schedules_the_next_point_once_the_current_one_is_reached():
+    exe = AdaptivePathExecutor(straight_path(), stall_s=None)
+    H_BC_hat = T(0.6, 0.0, 0.1)
+    # Far from point 0: command point 0 placed at the estimate.
+    H = exe.next_target(H_BC_hat, H_BC_hat @ T(0, 0, 0.04))
+    assert exe.l == 0 and np.allclose(H, H_BC_hat @ straight_path().H_CD[0])
+    # Within d_T,max of point 0: the command goes to point 1 (Alg. 6 lines 13-14).
+    H = exe.next_target(H_BC_hat, H_BC_hat @ T(0.001, 0, 0.021))
+    assert exe.l == 1 and np.allclose(H, H_BC_hat @ straight_path().H_CD[1])
+    # A peg far from point 1 stays there; one that follows the commands walks to the last point, never past it.
+    exe.next_target(H_BC_hat, H_BC_hat @ T(0, 0, -0.01))
+    assert exe.l == 1
+    for _ in range(6):
+        exe.next_target(H_BC_hat, H_BC_hat @ straight_path().H_CD[exe.l])
+    assert exe.at_last_point and exe.l == 3
+
+
+def test_executor_follows_the_estimate_not_the_nominal_pose():
+    exe = AdaptivePathExecutor(straight_path(), stall_s=None)
+    for dx in (0.0, 0.004, -0.007):
+        H_BC_hat = T(0.6 + dx, 0.0, 0.1)
+        H = exe.next_target(H_BC_hat, H_BC_hat @ T(0, 0, 0.05))
+        assert np.isclose(H[0, 3], 0.6 + dx)
+
+
+def test_rotation_tolerance_blocks_advancing():
+    exe = AdaptivePathExecutor(straight_path(), stall_s=None)
+    exe.next_target(np.eye(4), T(0, 0, 0.02, (0.0, np.deg2rad(6.0), 0.0)))
+    assert exe.l == 0  # 6 deg > d_R,max = 5 deg
+
+
+def test_stall_rule_passes_a_point_behind_a_contact():
+    """A push point beyond a wall (Pub. 4's T-bar) is taken as reached once the arm has settled."""
+    exe = AdaptivePathExecutor(straight_path(), stall_s=1.0)
+    H_blocked = T(0, 0, 0.035)  # 15 mm from point 0, and it stays there
+    for t in np.arange(0.0, 0.95, 0.2):
+        exe.next_target(np.eye(4), H_blocked, t=t)
+    assert exe.l == 0
+    exe.next_target(np.eye(4), H_blocked, t=1.05)
+    assert exe.l == 1 and exe.n_stalled == 1
+    # Moving again restarts the clock.
+    exe.next_target(np.eye(4), T(0, 0, 0.030), t=1.3)
+    exe.next_target(np.eye(4), T(0, 0, 0.025), t=1.6)
+    assert exe.l == 1
+
+
+def test_locally_guided_step_matches_eq_8_9_for_translations():
+    """With no rotations, H_BD* = H_BD + (C-hat - C*): the peg takes the best hypothesis' relative pose."""
+    rng = np.random.default_rng(0)
+    gen = LocallyGuidedGenerator(r_m=5e-3, f=0.0)
+    H_BC_hat = T(0.6, 0.0, 0.1)
+    H_CT = T(0, 0, -0.06)
+    p = H_BC_hat[:3, 3] + rng.uniform(-8e-3, 8e-3, (400, 3))
+    H_BC_i = np.stack([se3.make_pose(np.eye(3), pi) for pi in p])
+    H_BD = T(0.6 + 0.003, 0.002, 0.1 + 0.02)
+    H_next = gen.next_pose(H_BC_hat, H_BC_i, H_CT, H_BD)
+    near = np.linalg.norm(p - H_BC_hat[:3, 3], axis=1) < 5e-3
+    best = p[near][np.argmin(np.linalg.norm(p[near] + H_CT[:3, 3] - H_BD[:3, 3], axis=1))]
+    assert np.allclose(H_next[:3, 3], H_BD[:3, 3] + H_BC_hat[:3, 3] - best, atol=1e-12)
+    assert np.allclose(H_next[:3, :3], np.eye(3))
+
+
+def test_locally_guided_step_realises_the_best_relative_pose_with_rotations():
+    """Eq. 6 = 7: the new peg pose relative to C-hat equals the measured peg relative to C*."""
+    rng = np.random.default_rng(1)
+    gen = LocallyGuidedGenerator(r_m=10e-3, f=0.05)
+    H_BC_hat = T(0.6, 0.01, 0.1, (0.02, -0.01, 0.03))
+    x = np.column_stack([rng.uniform(-6e-3, 6e-3, (200, 3)), rng.normal(0, np.deg2rad(1.0), (200, 3))])
+    H_BC_i = H_BC_hat @ se3.pose_from_state(x)
+    H_CT = T(0, 0, -0.06)
+    H_BD = H_BC_hat @ T(0.002, -0.001, 0.01, (0.0, 0.05, 0.0))
+    H_next = gen.next_pose(H_BC_hat, H_BC_i, H_CT, H_BD)
+    H_BCs = gen.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
+    assert np.allclose(se3.inv(H_BC_hat) @ H_next, se3.inv(H_BCs) @ H_BD, atol=1e-12)
+    # The chosen hypothesis has the smallest task-specific weight (eq. 3) in the neighbourhood.
+    L = gen.weights(H_BC_i, H_CT, H_BD)
+    near = np.linalg.norm(H_BC_i[:, :3, 3] - H_BC_hat[:3, 3], axis=1) < 10e-3
+    d_T, d_R = distances(H_BCs @ H_CT, H_BD)
+    assert np.isclose(d_T + 0.05 * d_R, L[near].min())
+
+
+def test_locally_guided_without_neighbours_falls_back_to_the_estimate():
+    gen = LocallyGuidedGenerator(r_m=1e-3)
+    H_BC_hat = T(0.6, 0.0, 0.1)
+    far = np.stack([T(0.62, 0.0, 0.1)])
+    H_CT = T(0, 0, -0.06)
+    assert np.allclose(gen.next_pose(H_BC_hat, far, H_CT, T(0.6, 0, 0.2)), H_BC_hat @ H_CT)
+
+
+@pytest.mark.parametrize("kw", [{"r_m": 0.0}, {"f": -1.0}])
+def test_generator_refuses_impossible_parameters(kw):
+    with pytest.raises(ConfigError):
+        LocallyGuidedGenerator(**kw)

@@ -1,0 +1,160 @@
+"""The fixed camera of Publication 4 in the workcell: rendered images, the blob detector, the 18 Hz stream.
+
+Rendering needs an offscreen GL backend chosen before mujoco is imported
+(`make test` exports MUJOCO_GL=osmesa); tests that render skip without one,
+and the fallback (projection) path has its own test that always runs.
+"""
+
+import dataclasses
+import os
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")  # only effective if mujoco is not imported yet
+
+import numpy as np
+import pytest
+
+from flexasm.errors import ConfigError
+from flexasm.geometry import se3
+from flexasm.estimation.camera import VisualLikelihood
+from flexasm.estimation.state_space import PositionState
+from flexasm.estimation.tactile import ContactEvaluator
+from flexasm.robot.interface import Measurement
+from flexasm.robot.kinematics import RobotModel
+from flexasm.sim.camera_sensor import CameraSensor, CameraSensorConfig, looking_down
+from flexasm.sim.robot import SimRobot
+from flexasm.sim.scenarios import TABLE_XY, get_scenario
+from flexasm.sim.view import RenderingUnavailable
+from flexasm.sim.workcell import SensorConfig, Workcell
+
+ASIDE = (0.42, 0.0, 0.30)  # m: D held well clear of the camera's view of the hole (> 350 px away)
+
+
+def _workcell(name="round-peg", offset_mm=(12.0, -8.0, 0.0), aside=True, sensor=None):
+    inst = get_scenario(name).build(np.array([*np.asarray(offset_mm) * 1e-3, 0, 0, 0]), sensor=sensor)
+    cfg = inst.workcell
+    if aside:
+        H = cfg.H_BD_start.copy()
+        H[:3, 3] = ASIDE
+        cfg = dataclasses.replace(cfg, H_BD_start=H)
+    return inst, Workcell(cfg)
+
+
+def _rendered_sensor(wc, **kw) -> CameraSensor:
+    s = CameraSensor(wc, CameraSensorConfig(**kw), np.random.default_rng(0))
+    if s.mode != "rendered":
+        pytest.skip(s.mode_reason)
+    return s
+
+
+def _true_uv(sensor: CameraSensor, wc: Workcell) -> np.ndarray:
+    return sensor.camera.project(wc.H_BC()[None, :3, 3])[0]
+
+
+@pytest.mark.parametrize("name, offset_mm", [
+    ("round-peg", (12.0, -8.0, 0.0)),
+    ("round-peg", (150.0, 100.0, 0.0)),  # the camera looks past the rim: only the dark cap keeps the hole a hole
+    ("round-peg", (-200.0, -200.0, 15.0)),
+    ("square-peg", (-120.0, 180.0, 0.0)),
+])
+def test_detector_finds_the_projected_hole_centre(name, offset_mm):
+    _, wc = _workcell(name, offset_mm)
+    sensor = _rendered_sensor(wc)
+    try:
+        det = sensor.detect(sensor.render(), t=0.0)
+    finally:
+        sensor.close()
+    assert det is not None and not det.fallback
+    assert np.linalg.norm([det.u, det.v] - _true_uv(sensor, wc)) < 2.0  # px; measured <= 0.6 px
+
+
+def test_held_part_above_the_hole_hides_it():
+    _, wc = _workcell(aside=False)  # the start pose: D 10 mm above the entrance, the arm above it
+    sensor = _rendered_sensor(wc)
+    try:
+        assert sensor.detect(sensor.render(), t=0.0) is None
+    finally:
+        sensor.close()
+
+
+@pytest.mark.parametrize("offset_mm", [(12.0, -8.0, 0.0), (12.0, -8.0, 10.0)])
+def test_camera_likelihood_alone_localises_a_static_hole_up_to_the_ray(offset_mm):
+    inst, wc = _workcell("round-peg", offset_mm)
+    sensor = _rendered_sensor(wc)
+    try:
+        det = sensor.detect(sensor.render(), t=0.0)
+    finally:
+        sensor.close()
+    assert det is not None
+    ev = ContactEvaluator(RobotModel.iiwa14(), inst.workcell.H_AD, inst.H_BCbar, PositionState(), contact=None)
+    lik = VisualLikelihood(sensor.camera, ev)  # Sigma_v 10 px, Pub. 4 Table 1
+    q = wc.data.qpos[wc.qpos_ids].copy()
+    meas = Measurement(t=0.0, q=q, dq=np.zeros(7), tau_ext=np.zeros(7), detections=(det,))
+    X = np.random.default_rng(1).uniform(-0.02, 0.02, (40_000, 3))  # uniform over +-20 mm around Cbar
+    ll = lik.log_likelihood(X, meas)
+    w = np.exp(ll - ll.max())
+    w /= w.sum()
+    err = w @ X - inst.offset[:3]  # in Cbar, whose axes are B's
+    _, d = sensor.camera.ray(np.array([[det.u, det.v]]))
+    along = float(err @ d[0])
+    across = float(np.linalg.norm(err - along * d[0]))
+    print(f"visual-only estimate: {across * 1e3:.2f} mm across the ray, {along * 1e3:+.2f} mm along it")
+    assert across < 2e-3
+    # Along the ray (nearly -z here) the camera says nothing: the height estimate stays at the prior's
+    # centre, whatever the true height, so the error along the ray is the true height offset.
+    assert abs((w @ X)[2]) < 2e-3
+    assert abs(abs(along) - offset_mm[2] * 1e-3) < 2e-3
+
+
+def test_detections_reach_the_measurements_at_18_hz():
+    _, wc = _workcell(sensor=SensorConfig(tau_sigma=0.0))
+    sensor = CameraSensor(wc, CameraSensorConfig(), np.random.default_rng(0))  # rendered where possible
+    robot = SimRobot(wc, np.random.default_rng(0), camera=sensor)
+    try:
+        ms = []
+        while not ms or ms[-1].t < 1.0 - 1e-9:
+            ms.append(robot.measure())
+    finally:
+        sensor.close()
+    dets = [d for m in ms if m.t < 1.0 - 1e-9 for d in m.detections]
+    print(f"{sensor.mode}: {len(dets)} detections in 1 s over {len(ms) - 1} samples")
+    assert len(dets) == 18  # Pub. 4 Sec. 6.1: 18 Hz
+    assert all(d.t == m.t for m in ms for d in m.detections)
+    uv = _true_uv(sensor, wc)
+    assert all(np.hypot(d.u - uv[0], d.v - uv[1]) < 5.0 for d in dets)  # the arm holds still, aside
+
+
+def test_fallback_projects_with_noise_and_the_occlusion_rule():
+    _, wc = _workcell(offset_mm=(12.0, -8.0, 0.0))
+    sensor = CameraSensor(wc, CameraSensorConfig(render=False, fallback_sigma_px=2.0), np.random.default_rng(3))
+    assert sensor.mode == "fallback"
+    with pytest.raises(RenderingUnavailable, match="fallback"):
+        sensor.render()
+    dets = [sensor.maybe_detect(k / 33.0) for k in range(330)]  # 10 s of 33 Hz samples
+    dets = [d for d in dets if d is not None]
+    assert len(dets) == 180 and all(d.fallback for d in dets)
+    r = np.array([[d.u, d.v] for d in dets]) - _true_uv(sensor, wc)
+    assert np.all(np.abs(r.mean(axis=0)) < 0.5) and 1.5 < r.std() < 2.5
+    # The start pose: the held part 10 mm above the hole covers its centre in the image.
+    _, wc_above = _workcell(aside=False)
+    hidden = CameraSensor(wc_above, CameraSensorConfig(render=False), np.random.default_rng(0))
+    assert hidden.maybe_detect(0.0) is None and hidden.n_misses == 1
+
+
+@pytest.mark.parametrize("H_BV, problem", [
+    (looking_down((2.0, 0.0, 1.5)), "outside"),  # the nominal hole out of the image
+    (looking_down((TABLE_XY[0], 0.0, -0.1)), "below the table"),
+    (se3.make_pose(np.eye(3), np.array([TABLE_XY[0], 0.0, 1.5])), "looks away"),  # optical axis z_V up
+])
+def test_config_errors_name_the_field(H_BV, problem):
+    _, wc = _workcell()
+    with pytest.raises(ConfigError, match=problem) as e:
+        CameraSensor(wc, CameraSensorConfig(H_BV=H_BV, render=False), np.random.default_rng(0))
+    assert e.value.field == "camera.H_BV"
+
+
+def test_non_rigid_camera_pose_is_refused():
+    H = looking_down((TABLE_XY[0], 0.0, 1.5))
+    H[:3, :3] *= 1.1
+    with pytest.raises(ConfigError, match="rigid") as e:
+        CameraSensorConfig(H_BV=H)
+    assert e.value.field == "camera.H_BV"

@@ -1,0 +1,115 @@
+"""InsertPart in closed loop in the workcell, its pre-run checks, scenario files and `flexasm insert`."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexasm.errors import ConfigError, InputFileError
+from flexasm.geometry import parts
+from flexasm.robot.kinematics import RobotModel
+from flexasm.sim.insert_run import run_insertion
+from flexasm.sim.scenario_file import load_scenario
+from flexasm.sim.scenarios import get_scenario
+from flexasm.skills.base import SkillOutcome, TimingMode
+from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
+
+EXE = str(Path(sys.executable).with_name("flexasm"))
+
+
+@pytest.mark.slow
+def test_adaptive_tilt_and_align_inserts_the_profile_into_a_displaced_fixture():
+    """The fixture is 1.8 mm off (beyond the 0.5 mm clearance the open-loop insertion absorbs): touch finds it."""
+    run, skill, truth = run_insertion("profile-fixture", (1.5, -1.0, 0.0), InsertConfig(strategy="tilt-and-align"),
+                                      Uncertainty("uniform", (3e-3, 3e-3, 3e-3)), timing=TimingMode.LOCKSTEP)
+    assert run.outcome == SkillOutcome.SUCCEEDED.value, run.reason
+    assert run.success and run.final_position_error_mm < 1.0
+    assert run.estimate_error_mm < 1.0
+    assert run.timing_mode == "lockstep"
+    # The skill's own estimate of the goal distance ended the run, and it was not looking at the truth.
+    assert run.details["estimated_goal_distance_mm"] < InsertConfig().goal_tolerance * 1e3
+    assert len(skill.trace.cmd_t) == run.details["n_commands"] > 10
+
+
+def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
+    inst = get_scenario("round-peg").build()
+    robot = RobotModel.iiwa14()
+    fat = parts.round_peg(diameter=0.0797)  # 79.7 mm into 79.1 mm
+    with pytest.raises(ConfigError, match="cannot reach the goal"):
+        InsertPart(fat, inst.workcell.env, robot, inst.H_BCbar, Uncertainty("uniform", (2e-3, 2e-3, 2e-3)),
+                   inst.H_CT, InsertConfig(strategy="tilt-and-align")).check()
+    ok = InsertPart(inst.workcell.held, inst.workcell.env, robot, inst.H_BCbar,
+                    Uncertainty("uniform", (20e-3, 20e-3, 5e-3)), inst.H_CT, InsertConfig(strategy="tilt-and-align"))
+    with pytest.raises(ConfigError, match="uncertainty.position.*tilt-and-align"):
+        ok.check()
+
+
+def test_scenario_file_errors_name_the_field(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("base: round-peg\nuncertainty: {kind: uniform, position_mm: [2, 2, 2], colour: red}\n")
+    with pytest.raises(InputFileError, match=r"uncertainty\.colour"):
+        load_scenario(str(f))
+    f.write_text("base: round-peg\nestimator: {n: 100, sigma_tua: 5}\n")
+    with pytest.raises(InputFileError, match=r"estimator\.sigma_tua"):
+        load_scenario(str(f))
+    f.write_text("base: round-peg\nestimator: {n: 0}\n")
+    with pytest.raises(InputFileError, match="N"):
+        load_scenario(str(f))
+    f.write_text("held: {part: round_peg}\n")
+    with pytest.raises(InputFileError, match="both parts"):
+        load_scenario(str(f))
+    with pytest.raises(ConfigError, match="neither a file nor a built-in"):
+        load_scenario("no-such-scenario")
+
+
+def test_scenario_file_builds_what_it_says(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text(
+        "name: mine\n"
+        "held: {part: round_peg, params: {diameter: 0.0789}}\n"
+        "environment: {part: round_hole}\n"
+        "nominal_pose: {xyz_mm: [620, 10, 60]}\n"
+        "true_offset: {xyz_mm: [2, -1, 0]}\n"
+        "uncertainty: {kind: gaussian, position_mm: [2, 2, 1]}\n"
+        "strategy: tilt-and-align\n"
+        "estimator: {n: 200, sigma_tau: 4.0}\n"
+        "skill: {timeout_s: 30}\n")
+    sc = load_scenario(str(f))
+    inst = sc.scenario.build()
+    assert np.allclose(inst.H_BCbar[:3, 3], [0.62, 0.01, 0.06])
+    assert sc.offset_mm_deg[:3] == (2.0, -1.0, 0.0)
+    assert sc.uncertainty.kind == "gaussian" and np.allclose(sc.uncertainty.position, (2e-3, 2e-3, 1e-3))
+    assert sc.config.strategy == "tilt-and-align" and sc.config.estimator.n == 200
+    assert sc.config.estimator.sigma_tau == 4.0 and sc.config.timeout_s == 30
+
+
+def test_insert_cli_refuses_bad_input_in_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: round-peg\nstrategy: wiggle\n")
+    r = subprocess.run([EXE, "insert", "--scenario", str(bad), "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "strategy" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = subprocess.run([EXE, "insert", "--scenario", "round-peg", "--timing", "slow"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "--timing" in r.stderr
+
+
+@pytest.mark.slow
+def test_insert_cli_writes_a_report(tmp_path):
+    f = tmp_path / "small.yaml"
+    f.write_text("base: profile-fixture\ntrue_offset: {xyz_mm: [1.0, 0.5, 1.0]}\n"
+                 "uncertainty: {position_mm: [3, 3, 3]}\nstrategy: tilt-and-align\n")
+    r = subprocess.run([EXE, "insert", "--scenario", str(f), "--json", "--out", str(tmp_path / "rep")],
+                       capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out) == {"scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
+                        "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm"}
+    assert out["timing_mode"] == "realtime" and out["strategy"] == "tilt-and-align"
+    assert out["success"], out
+    rep = tmp_path / "rep"
+    for name in ("summary.json", "sample_evolution.png", "commands.png", "errors.png", "recording/meta.json"):
+        assert (rep / name).exists(), name
