@@ -67,3 +67,39 @@ def test_init_along_ray_reproduces_the_detection():
     assert np.allclose(cam.project(p_B), [u, v], atol=1e-6)
     assert np.all(np.abs(p_B[:, 2] - 0.08) <= 0.005 + 1e-12)
     assert np.all(X[:, 1::2] == 0.0)
+
+
+def test_constant_velocity_filter_with_vision_follows_a_carried_hole():
+    """Publication 4's estimator (constant velocity + bridge test, tactile x visual likelihood): with the
+    peg far from the hole, the camera alone must carry the estimate along a hole moving at 2 mm/s."""
+    from dataclasses import replace
+
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.geometry import parts
+    from flexasm.robot.interface import CameraDetection, Measurement
+    from flexasm.robot.kinematics import RobotModel
+
+    robot = RobotModel.iiwa14()
+    held, env = parts.round_peg(), parts.round_hole()
+    H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
+    cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
+    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity", init_half_width=(5e-3, 5e-3, 2e-3),
+                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3)
+    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
+                                                     init_offset=(0, 0, 0)))
+    q = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])  # the peg well away from the hole: no contact
+    H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
+    rng = np.random.default_rng(0)
+    est = Estimator.create(robot, H_AD, H_BCbar, contact, cfg, rng, camera=cam)
+    x_true = np.array([2e-3, -1e-3, 0.0])
+    v = np.array([0.0, 2e-3, 0.0])  # m/s along y, Publication 4
+    for k in range(150):  # 4.5 s at 33 Hz, a detection at 18 Hz
+        t = k / 33.0
+        p = x_true + v * t
+        uv = cam.project((H_BCbar[:3, :3] @ p + H_BCbar[:3, 3])[None])[0] + rng.normal(0, 1.0, 2)
+        det = (CameraDetection(t, float(uv[0]), float(uv[1])),) if k % 2 == 0 else ()
+        est.filter.step(Measurement(t, q, np.zeros(7), np.zeros(7), det))
+    x = est.mean()
+    err = np.linalg.norm(x[[0, 2]] - (x_true + v * t)[:2])  # across the ray (z is the depth ambiguity)
+    assert err < 1.5e-3, (x, x_true + v * t)
+    assert x[3] > 0.0  # it has picked up the direction of the motion

@@ -203,6 +203,52 @@ def experiment_narrow_passage(
         _print_narrow_passage(result, out)
 
 
+@exp_app.command("locally-guided")
+def experiment_locally_guided(
+    out: Path = typer.Option(Path("out/experiments/locally-guided"), help="folder for runs.jsonl and result.json"),
+    strategy: str = typer.Option("locally-guided", help="locally-guided | combined | tilt-and-align"),
+    quick: bool = typer.Option(False, help="4 round and 4 profile runs instead of 25 + 20"),
+    case: Optional[str] = typer.Option(None, help="only 'round' or 'profile'"),
+    workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Publication 5 Sec. V (simulated): locally guided insertion on the hole-offset grids, beside Table II."""
+    from rich.table import Table
+
+    from flexasm.experiments.insertion_campaign import (GOALS_LOCALLY_GUIDED, PAPER_LOCALLY_GUIDED,
+                                                        locally_guided_cases, run_campaign, summarise, write_json)
+
+    if strategy not in ("tilt-and-align", "locally-guided", "combined"):
+        raise ConfigError("--strategy", strategy, "must be tilt-and-align, locally-guided or combined")
+    if case not in (None, "round", "profile"):
+        raise ConfigError("--case", case, "must be 'round' or 'profile'")
+    cases = locally_guided_cases(strategy, (case,) if case else ("round", "profile"), quick=quick)
+    with _progress(not as_json) as prog:
+        task = prog.add_task("locally-guided", total=len(cases), t=0.0)
+        rows = run_campaign(cases, out, workers, ray_address,
+                            progress=lambda k, n: prog.update(task, completed=k))
+    result = summarise(rows, PAPER_LOCALLY_GUIDED, GOALS_LOCALLY_GUIDED)
+    result["strategy"] = strategy
+    write_json(result, out / "result.json")
+    if as_json:
+        typer.echo(json.dumps(result, default=float))
+        return
+    t = Table(title=f"Publication 5 Table II, simulated ({strategy}, realtime)")
+    for col in ("case", "runs", "success (paper)", "success", "time s (paper)", "time s", "pos. err mm (paper)",
+                "pos. err mm", "goal"):
+        t.add_column(col)
+    for name, s in result["summary"].items():
+        p = PAPER_LOCALLY_GUIDED.get(name, {})
+        t.add_row(name, str(s["runs"]), f"{p.get('success_rate', float('nan')):.0%}", f"{s['success_rate']:.0%}",
+                  f"{p.get('mean_execution_time_s', float('nan')):.1f}", f"{s['mean_execution_time_s']:.1f}",
+                  f"{p.get('mean_position_error_mm', float('nan')):.2f}", f"{s['mean_position_error_mm']:.2f}",
+                  f">=98 %, <={GOALS_LOCALLY_GUIDED['mean_execution_time_s'].get(name, float('nan')):.0f} s, <=1 mm")
+    Console().print(t)
+    Console().print(f"outcomes: {', '.join(f'{k}: {v}' for k, v in ((n, s['outcomes']) for n, s in result['summary'].items()))}")
+    Console().print(f"runs and summary: {out / 'result.json'}")
+
+
 @exp_app.command("sliding-workpiece")
 def experiment_sliding_workpiece(
     out: Path = typer.Option(Path("out/experiments/sliding-workpiece"), help="folder for recordings and JSON"),

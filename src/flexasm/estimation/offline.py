@@ -15,8 +15,8 @@ import numpy as np
 from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
-from flexasm.estimation.propagation import BridgeTest, GaussianSampler, PureDiffusion
-from flexasm.estimation.state_space import PoseState, PositionState
+from flexasm.estimation.propagation import BridgeTest, Chain, ConstantVelocity, GaussianSampler, PureDiffusion
+from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import BoxSupport, ContactEvaluator, ProductLikelihood, TactileLikelihood
 from flexasm.geometry.parts import Part, get_part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
@@ -31,7 +31,7 @@ class EstimatorConfig:
 
     policy: Policy = "bridge"
     n: int = 1000
-    state: Literal["position", "pose"] = "position"
+    state: Literal["position", "pose", "constant-velocity"] = "position"
     sigma_p: float = 0.1e-3  # m, pure diffusion
     sigma_g: float = 2.0e-3  # m, Gaussian sampler (<= d_t)
     sigma_b: float = 6.0e-3  # m, bridge test (>= 2 d_t)
@@ -39,6 +39,11 @@ class EstimatorConfig:
     sigma_tau: float = 5.0  # Nm
     sigma_d: float = 0.1e-3  # m
     d_t: float = 2.0e-3  # m
+    sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
+    # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
+    travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
+    sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
+    occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2
     # N/m, k_C of the virtual contact. Publication 2 gives none; Publication 4's 25 kN/m needs 1.2 mm of
     # virtual penetration to explain the 30 N of the final push, a bias of the estimate along z
     # (measured: 1.4-1.6 mm; 0.3 mm at 100 kN/m, 0.06 mm at 400 kN/m).
@@ -66,7 +71,14 @@ class EstimatorConfig:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         if self.init not in ("uniform", "gaussian"):
             raise ConfigError("init", self.init, "must be 'uniform' or 'gaussian'")
+        if self.state not in ("position", "pose", "constant-velocity"):
+            raise ConfigError("state", self.state, "must be 'position', 'pose' or 'constant-velocity'")
         dim = 3 if self.state == "position" else 6
+        if self.state == "constant-velocity":  # 3 position values: the part starts at rest
+            for name in ("init_half_width", "init_offset"):
+                v = tuple(getattr(self, name))
+                if len(v) == 3:
+                    object.__setattr__(self, name, (v[0], 0.0, v[1], 0.0, v[2], 0.0))
         if len(self.init_half_width) != dim or len(self.init_offset) != dim:
             raise ConfigError("init_half_width", self.init_half_width, f"needs {dim} values for state {self.state!r}")
 
@@ -134,10 +146,19 @@ class Estimator:
     config: EstimatorConfig
 
     @classmethod
-    def create(cls, robot: RobotModel, H_AD, H_BCbar, contact, cfg: EstimatorConfig, rng: np.random.Generator):
-        state = PositionState() if cfg.state == "position" else PoseState()
+    def create(cls, robot: RobotModel, H_AD, H_BCbar, contact, cfg: EstimatorConfig, rng: np.random.Generator,
+               camera=None):
+        """The filter of Publication 2 (position), 5 (pose) or 4 (constant velocity, with `camera` fused)."""
+        state = {"position": PositionState, "pose": PoseState, "constant-velocity": ConstantVelocityState}[cfg.state]()
         ev = ContactEvaluator(robot, H_AD, H_BCbar, state, contact)
-        sig = lambda s: np.full(state.dim, s) if cfg.state == "position" else np.r_[np.full(3, s), np.full(3, np.deg2rad(0.1))]  # noqa: E731
+
+        def sig(s):  # a search spread on the positions; rotations 0.1 deg; velocities untouched
+            if cfg.state == "position":
+                return np.full(3, s)
+            if cfg.state == "pose":
+                return np.r_[np.full(3, s), np.full(3, np.deg2rad(0.1))]
+            return np.array([s, 0.0, s, 0.0, s, 0.0])
+
         diffusion = PureDiffusion(sig(cfg.sigma_p))
         if cfg.policy == "diffusion":
             prop = diffusion
@@ -145,14 +166,24 @@ class Estimator:
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
         else:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
+        if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
+            prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0])), prop))
         if cfg.init == "gaussian":
             X0 = gaussian(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         else:
             X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d)
-        if cfg.prior_support and cfg.init == "uniform":  # a Gaussian prior has no bounded support
-            c, h = np.asarray(cfg.init_offset), np.asarray(cfg.init_half_width)
+        if cfg.prior_support and cfg.init == "uniform":
+            # A static part cannot leave its prior's support (a Gaussian has none). A part moving on the
+            # table keeps its height and stays within `travel` of its prior in x and y (velocities free).
+            c, h = np.asarray(cfg.init_offset, dtype=float), np.asarray(cfg.init_half_width, dtype=float)
+            if cfg.state == "constant-velocity":
+                h = h + np.array([cfg.travel, np.inf, cfg.travel, np.inf, 0.0, np.inf])
             lik = ProductLikelihood((BoxSupport(c - h, c + h), lik))
+        if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
+            from flexasm.estimation.camera import VisualLikelihood
+
+            lik = ProductLikelihood((lik, VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px)))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
         return cls(pf, ev, cfg)
 

@@ -67,6 +67,21 @@ def looking_down(position) -> np.ndarray:
     return se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.asarray(position, dtype=float))
 
 
+def looking_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """H_BV of a camera at `position` whose optical axis z_V points at `target`; image up is as near
+    to `up` as the axis allows (x_V right, y_V down)."""
+    p, t = np.asarray(position, dtype=float), np.asarray(target, dtype=float)
+    z = t - p
+    if not np.linalg.norm(z) > 0:
+        raise ConfigError("camera.target", tuple(t), "coincides with the camera position")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=float))
+    if not np.linalg.norm(x) > 1e-9:
+        raise ConfigError("camera.up", tuple(up), "is parallel to the optical axis")
+    x /= np.linalg.norm(x)
+    return se3.make_pose(np.column_stack([x, np.cross(z, x), z]), p)
+
+
 @dataclass(frozen=True)
 class CameraSensorConfig:
     """Camera and detector settings; defaults from Publication 4 Sec. 6.1 unless noted."""

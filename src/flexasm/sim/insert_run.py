@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -19,6 +19,9 @@ from flexasm.sim.robot import GroundTruth, SimRobot
 from flexasm.sim.run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
 from flexasm.sim.scenarios import Scenario, get_scenario
 from flexasm.sim.workcell import SensorConfig, Workcell
+
+if TYPE_CHECKING:
+    from flexasm.sim.camera_sensor import CameraSensorConfig
 from flexasm.skills.base import SkillMode, TimingMode
 from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
 
@@ -62,8 +65,13 @@ class InsertRun:
 def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: InsertConfig = InsertConfig(),
                   uncertainty: Uncertainty | None = None, seed: int = 0, timing: TimingMode = TimingMode.REALTIME,
                   record: Path | None = None, sensor: SensorConfig | None = None,
-                  progress: Callable[[dict], None] | None = None, contact=None) -> tuple[InsertRun, InsertPart, list]:
-    """One adaptive insertion with the hole at `offset_mm` (x, y, z[, alpha, beta, gamma deg]) from nominal."""
+                  progress: Callable[[dict], None] | None = None, contact=None, env_motion=None,
+                  camera: CameraSensorConfig | None = None) -> tuple[InsertRun, InsertPart, list]:
+    """One adaptive insertion with the hole at `offset_mm` (x, y, z[, alpha, beta, gamma deg]) from nominal.
+
+    env_motion: how the hole moves (`Carried`, `Sliding`), None: it stays; camera: a fixed camera whose
+    detections reach the skill in the measurements (and its `PinholeCamera` the skill's estimator).
+    """
     off = np.zeros(6)
     off[: len(offset_mm)] = np.asarray(offset_mm, dtype=float)
     x = np.concatenate([off[:3] * 1e-3, np.deg2rad(off[3:])])
@@ -72,10 +80,16 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
     unc = uncertainty or DEFAULT_UNCERTAINTY.get(sc.name, Uncertainty())
     wc_cfg = inst.workcell
     path = None if config.strategy == "locally-guided" else inst.path
+    pinhole = camera.pinhole() if camera is not None else None
     skill = InsertPart(wc_cfg.held, wc_cfg.env, wc_cfg.arm.robot_model(), inst.H_BCbar, unc, inst.H_CT, config,
-                       path=path, contact=contact, seed=seed)
+                       path=path, contact=contact, seed=seed, camera=pinhole)
     skill.check()  # before anything runs: the parts fit, the uncertainty suits the strategy
-    wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose()))
+    wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose(), env_motion=env_motion))
+    sensor_cam = None
+    if camera is not None:
+        from flexasm.sim.camera_sensor import CameraSensor
+
+        sensor_cam = CameraSensor(wc, camera, np.random.default_rng(seed + 7), H_BCbar=inst.H_BCbar)
     writer = None
     if record is not None:
         from flexasm.robot.recording import RecordingWriter
@@ -89,7 +103,7 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
             writer.add_measurement(m)
             writer.add_ground_truth(m.t, gt.H_BC, gt.H_BD, gt.contact_force)
 
-    robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample)
+    robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample, camera=sensor_cam)
     wall0 = time.perf_counter()
     try:
         res = skill.run(robot, SkillMode.SIMULATE, timing, progress=progress)
@@ -98,6 +112,9 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
             writer.abort()
         raise
     wall = time.perf_counter() - wall0
+    if sensor_cam is not None:
+        res.details["camera_mode"] = sensor_cam.mode
+        sensor_cam.close()
     if writer is not None:
         writer.close()
     gt = robot.latest_ground_truth

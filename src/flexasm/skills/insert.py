@@ -64,6 +64,10 @@ class Uncertainty:
     def estimator_config(self, base: EstimatorConfig) -> EstimatorConfig:
         off = np.zeros(6)
         off[: len(self.offset)] = self.offset
+        if base.state == "constant-velocity":  # (x, xd, y, yd, z, zd), starting at rest
+            p = self.position
+            return replace(base, init=self.kind, init_offset=(off[0], 0.0, off[1], 0.0, off[2], 0.0),
+                           init_half_width=(p[0], 0.0, p[1], 0.0, p[2], 0.0))
         if self.has_rotation:
             # The filter's diffusion needs a non-zero spread in every variable it carries.
             return replace(base, state="pose", init=self.kind, init_offset=tuple(off),
@@ -95,6 +99,11 @@ class InsertConfig:
     collapse_steps: int = 10  # consecutive updates no particle could explain
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
+    # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
+    # the hole at the start (Pub. 4: the peg starts moving at step 25 and only then occludes the hole).
+    start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wait_steps: int = 0  # filter steps before the first command (Pub. 4: the peg starts moving at step 25)
+    init_from_camera: bool = True  # with a camera: particles along the ray of the first detection (Pub. 4 Sec. 6.2)
     hist_range: float = 25e-3  # m, +- range of the sample-evolution histograms
     hist_bins: int = 100
 
@@ -134,8 +143,9 @@ class InsertPart(Skill):
     def __init__(self, held: Part, env: Part, robot_model: RobotModel, H_BCbar: np.ndarray,
                  uncertainty: Uncertainty = Uncertainty(), H_CT: np.ndarray | None = None,
                  config: InsertConfig = InsertConfig(), path: ObjectCentricPath | None = None,
-                 contact=None, seed: int = 0):
+                 contact=None, seed: int = 0, camera=None):
         self.held, self.env = held, env
+        self.camera = camera  # PinholeCamera of the fixed camera whose detections ride on the measurements
         self.robot_model = robot_model
         self.H_BCbar = np.asarray(H_BCbar, dtype=float)
         if self.H_BCbar.shape != (4, 4) or not se3.is_rigid(self.H_BCbar, atol=1e-6):
@@ -174,13 +184,35 @@ class InsertPart(Skill):
                               f"{1e3 * lateral:.1f} mm sideways is more than strategy {self.config.strategy!r} "
                               f"handles ({1e3 * limit:.0f} mm)")
 
+    def _init_from_camera(self, robot, est, m: Measurement, rng, max_wait_s: float = 2.0) -> Measurement:
+        """Publication 4 Sec. 6.2: samples along the camera ray of the first detection, z uniform over the
+        nominal height +- the uncertainty along z (10 mm in the paper)."""
+        from flexasm.estimation.camera import init_along_ray
+
+        t_end = m.t + max_wait_s
+        while not m.detections and m.t < t_end and robot.status is RobotStatus.OK:
+            m = robot.measure()
+        if not m.detections:
+            return m  # no detection: keep the configured prior
+        det = m.detections[-1]
+        z0, hz = float(self.H_BCbar[2, 3]), float(self.uncertainty.position[2])
+        X = init_along_ray(self.camera, det.u, det.v, (z0 - hz, z0 + hz), est.filter.n, rng,
+                           np.linalg.inv(self.H_BCbar), self.estimator_config.sigma_px)
+        if est.evaluator.state.dim == 3:
+            X = X[:, 0::2]
+        elif not hasattr(est.evaluator.state, "position_index"):
+            X = np.column_stack([X[:, 0::2], np.zeros((len(X), 3))])
+        est.filter.X = X
+        est.filter.log_w = np.full(len(X), -np.log(len(X)))
+        return m
+
     def start_pose(self) -> np.ndarray:
         """Where the arm should be before the skill starts: the first path point at the nominal pose."""
         if self.config.strategy == "locally-guided":
             # Publication 5 starts above the assumed hole; above the uncertainty along its axis.
             return self.H_BCbar @ se3.make_pose(np.eye(3), np.array([0.0, 0.0, 2 * self.uncertainty.position[2] + 5e-3])) @ \
                 se3.make_pose(self.H_CT[:3, :3], np.zeros(3))
-        return self.H_BCbar @ self.path.H_CD[0]
+        return self.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(self.config.start_offset)) @ self.path.H_CD[0]
 
     def run(self, robot: RobotInterface, mode: SkillMode = SkillMode.EXECUTE,
             timing: TimingMode | None = TimingMode.REALTIME,
@@ -188,7 +220,8 @@ class InsertPart(Skill):
         cfg = self.config
         rng = np.random.default_rng(self.seed)
         H_AD = robot.H_AD
-        est = Estimator.create(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, rng)
+        est = Estimator.create(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, rng,
+                               camera=self.camera)
         local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
         exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local)
         tr = self.trace = InsertTrace()
@@ -197,7 +230,10 @@ class InsertPart(Skill):
         period = 1.0 / cfg.command_rate_hz
         m = robot.measure()
         t0 = m.t
+        if self.camera is not None and cfg.init_from_camera:
+            m = self._init_from_camera(robot, est, m, rng)
         next_cmd = t0
+        steps = 0
         best, t_best = np.inf, t0
         rejected = 0
         n_cmd = 0
@@ -211,7 +247,8 @@ class InsertPart(Skill):
             H_BD = self.robot_model.fk(m.q, H_AD)
             H_BT_hat = H_BC_hat @ self.H_CT
             dist = float(np.linalg.norm(H_BD[:3, 3] - H_BT_hat[:3, 3]))
-            if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd:
+            steps += 1
+            if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
                 target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
                 n_cmd += 1

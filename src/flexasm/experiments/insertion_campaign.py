@@ -1,0 +1,157 @@
+"""Campaigns of simulated adaptive insertions, spread over local processes (or a Ray cluster).
+
+`locally_guided_cases` is Publication 5 Sec. V (Table I/II): the hole offset from
+the assumed pose on a grid, the skill started above the assumed pose, success,
+execution time and estimation accuracy per run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+# Publication 5, Table II (real robot).
+PAPER_LOCALLY_GUIDED = {
+    "round": {"success_rate": 21 / 25, "runs": 25, "mean_execution_time_s": 29.47, "execution_time_s_min_max": [15, 59],
+              "mean_position_error_mm": 1.100, "mean_rotation_error_deg": 2.513},
+    "profile": {"success_rate": 16 / 20, "runs": 20, "mean_execution_time_s": 131.81,
+                "execution_time_s_min_max": [69, 258], "mean_position_error_mm": 1.996, "mean_rotation_error_deg": 0.907},
+}
+GOALS_LOCALLY_GUIDED = {"success_rate": 0.98, "mean_execution_time_s": {"round": 15.0, "profile": 40.0},
+                        "mean_position_error_mm": 1.0, "timing_mode": "realtime"}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One simulated insertion: which case it belongs to, the scenario, where the hole really is."""
+
+    case: str
+    scenario: str
+    offset_mm: tuple[float, ...]
+    strategy: str
+    uncertainty: tuple  # (kind, position m (3,), rotation rad (3,))
+    seed: int = 0
+    timing: str = "realtime"
+    overrides: dict = field(default_factory=dict)  # InsertConfig fields
+
+
+def locally_guided_cases(strategy: str = "locally-guided", which=("round", "profile"), quick: bool = False) -> list[Case]:
+    """Publication 5's grids: round peg 5 x 5 hole offsets at 10 mm in x, y (uniform 40 x 40 x 10 mm);
+    profile 20 runs, Gaussian sigma = 2 mm.
+
+    The paper places the profile's offsets "on a 10 mm grid" too, which is 5 sigma of its own Gaussian
+    uncertainty; we keep the 20 runs on a 5 x 4 grid at 2 mm (one sigma), all inside 2.5 sigma.
+    `quick`: 4 round and 4 profile runs (corners of the inner grid).
+    """
+    cases = []
+    if "round" in which:
+        g = (-20.0, -10.0, 0.0, 10.0, 20.0) if not quick else (-10.0, 10.0)
+        unc = ("uniform", (20e-3, 20e-3, 5e-3), (0.0, 0.0, 0.0))
+        cases += [Case("round", "round-peg", (x, y, 0.0), strategy, unc, seed=i)
+                  for i, (x, y) in enumerate((x, y) for x in g for y in g)]
+    if "profile" in which:
+        gx, gy = ((-4.0, -2.0, 0.0, 2.0, 4.0), (-3.0, -1.0, 1.0, 3.0)) if not quick else ((-2.0, 2.0), (-1.0, 1.0))
+        unc = ("gaussian", (2e-3, 2e-3, 2e-3), (0.0, 0.0, 0.0))
+        cases += [Case("profile", "profile-fixture", (x, y, 0.0), strategy, unc, seed=100 + i)
+                  for i, (x, y) in enumerate((x, y) for x in gx for y in gy)]
+    return cases
+
+
+def run_case(c: Case) -> dict:
+    """One insertion; the JSON row of the experiment (ground truth enters only the evaluation)."""
+    from dataclasses import replace
+
+    from flexasm.sim.insert_run import run_insertion
+    from flexasm.skills.base import TimingMode
+    from flexasm.skills.insert import InsertConfig, Uncertainty
+
+    cfg = replace(InsertConfig(strategy=c.strategy), **c.overrides)
+    kind, pos, rot = c.uncertainty
+    t0 = time.perf_counter()
+    run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)), seed=c.seed,
+                              timing=TimingMode(c.timing))
+    return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
+            "seed": c.seed, "timing_mode": run.timing_mode, "success": run.success, "outcome": run.outcome,
+            "reason": run.reason, "execution_time_s": run.execution_time_s,
+            "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
+            "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
+            "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0}
+
+
+def _init_worker(threads: int) -> None:
+    import numba
+
+    numba.set_num_threads(max(1, threads))
+
+
+def run_campaign(cases: list[Case], out: Path, workers: int | None = None, ray_address: str | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> list[dict]:
+    """Run every case; each finished run is appended to out/runs.jsonl at once (an interrupted campaign keeps it)."""
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "runs.jsonl"
+    partial.unlink(missing_ok=True)
+    rows: list[dict] = []
+
+    def done(row: dict) -> None:
+        rows.append(row)
+        with partial.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        if progress:
+            progress(len(rows), len(cases))
+
+    if ray_address:
+        try:
+            import ray
+        except ImportError:
+            from flexasm.errors import ConfigError
+
+            raise ConfigError("--ray-address", ray_address, "needs Ray: pip install 'flexasm[ray]'") from None
+        ray.init(address=ray_address)
+        remote = ray.remote(run_case)
+        for row in ray.get([remote.remote(c) for c in cases]):
+            done(row)
+        return rows
+    workers = workers or min(len(cases), os.cpu_count() or 1)
+    if workers == 1:
+        for c in cases:
+            done(run_case(c))
+    else:
+        per = max(1, (os.cpu_count() or 1) // workers)
+        with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(per,)) as pool:
+            for row in pool.map(run_case, cases):
+                done(row)
+    return rows
+
+
+def summarise(rows: list[dict], paper: dict, goals: dict) -> dict:
+    summary = {}
+    for case in dict.fromkeys(r["case"] for r in rows):
+        rs = [r for r in rows if r["case"] == case]
+        ok = [r for r in rs if r["success"]]
+        summary[case] = {
+            "runs": len(rs),
+            "success_rate": len(ok) / len(rs),
+            # Execution time and accuracy over the successful runs, as Table II reports them.
+            "mean_execution_time_s": float(np.mean([r["execution_time_s"] for r in ok])) if ok else float("nan"),
+            "mean_position_error_mm": float(np.mean([r["position_error_mm"] for r in ok])) if ok else float("nan"),
+            "mean_estimate_error_mm": float(np.mean([r["estimate_error_mm"] for r in ok])) if ok else float("nan"),
+            "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in dict.fromkeys(r["outcome"] for r in rs)},
+            "median_compute_ms": float(np.median([r["median_compute_ms"] for r in rs])),
+        }
+    runs = [{k: r[k] for k in ("case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg")}
+            | {k: r[k] for k in r if k not in ("case", "success", "execution_time_s", "position_error_mm",
+                                                "rotation_error_deg")} for r in rows]
+    return {"simulated": True, "runs": runs, "summary": summary, "paper": paper, "goals": goals}
+
+
+def write_json(result: dict, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2, default=float))
+    os.replace(tmp, path)
