@@ -41,6 +41,7 @@ class EstimatorConfig:
     d_t: float = 2.0e-3  # m
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
+    tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
     occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2
@@ -173,17 +174,22 @@ class Estimator:
         else:
             X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d)
+        if not cfg.tactile:
+            if camera is None:
+                raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")
+            lik = None
         if cfg.prior_support and cfg.init == "uniform":
             # A static part cannot leave its prior's support (a Gaussian has none). A part moving on the
             # table keeps its height and stays within `travel` of its prior in x and y (velocities free).
             c, h = np.asarray(cfg.init_offset, dtype=float), np.asarray(cfg.init_half_width, dtype=float)
             if cfg.state == "constant-velocity":
                 h = h + np.array([cfg.travel, np.inf, cfg.travel, np.inf, 0.0, np.inf])
-            lik = ProductLikelihood((BoxSupport(c - h, c + h), lik))
+            lik = BoxSupport(c - h, c + h) if lik is None else ProductLikelihood((BoxSupport(c - h, c + h), lik))
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
             from flexasm.estimation.camera import VisualLikelihood
 
-            lik = ProductLikelihood((lik, VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px)))
+            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px)
+            lik = vis if lik is None else ProductLikelihood((lik, vis))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
         return cls(pf, ev, cfg)
 

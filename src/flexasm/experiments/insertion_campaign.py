@@ -40,6 +40,16 @@ class Case:
     seed: int = 0
     timing: str = "realtime"
     overrides: dict = field(default_factory=dict)  # InsertConfig fields
+    estimator: dict = field(default_factory=dict)  # EstimatorConfig fields over Publication 5's
+    speed: float = 0.0  # m/s of the carried hole (Publication 4), 0: static
+    camera: bool = False  # the fixed camera of Publication 4, its detections fused
+
+
+def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
+    """The first case with a short time budget: the test suite's check that the campaign runs end to end."""
+    from dataclasses import replace
+
+    return [replace(cases[0], overrides={**cases[0].overrides, "timeout_s": timeout_s})]
 
 
 def locally_guided_cases(strategy: str = "locally-guided", which=("round", "profile"), quick: bool = False) -> list[Case]:
@@ -64,6 +74,59 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
     return cases
 
 
+# Publication 4, Table 2 and Fig. 16 (real robot; hole carried at 2 mm/s).
+PAPER_MOVING_HOLE = {
+    "success": "10/10 for each pair (hole static before, moving at 2 mm/s)",
+    "mean_final_error_mm": {"round-peg": 1.75, "square-peg": 2.48, "round-in-square": 1.08},
+    "max_final_error_mm": 5.96,
+    "modalities": "with the hole moving only vision + touch succeeds (touch alone and vision alone fail)",
+}
+GOALS_MOVING_HOLE = {"success": "10/10 per pair at 2 and 10 mm/s", "mean_final_error_mm": 1.0}
+MOVING_HOLE_PAIRS = ("square-peg", "round-in-square", "round-peg")
+# Publication 4 Table 1: N = 320, sigma_d = 0.5 mm, constant velocity + bridge test; the peg starts
+# moving at step 25, away from the hole so that the camera sees it first.
+PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3}
+PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0}
+
+
+def moving_hole_camera():
+    """Publication 4's camera, 1.5 m from the hole; flexasm places it 35 deg off the vertical on the side away
+    from the arm, which would otherwise hide the hole as soon as the peg approaches (measured with the camera
+    straight above: no detection once the peg is within about 60 mm)."""
+    from flexasm.sim.camera_sensor import CameraSensorConfig, looking_at
+    from flexasm.sim.scenarios import TABLE_XY
+
+    th = np.deg2rad(35.0)
+    target = (TABLE_XY[0], TABLE_XY[1], 0.06)
+    H_BV = looking_at((TABLE_XY[0] + 1.5 * np.sin(th), TABLE_XY[1], 0.06 + 1.5 * np.cos(th)), target)
+    return CameraSensorConfig(H_BV=H_BV)
+
+
+def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False) -> list[Case]:
+    """Publication 4 Sec. 6: each pair with the hole carried at each speed (vision + touch), offsets drawn in
+    +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the square pair."""
+    rng = np.random.default_rng(4)
+    unc = ("uniform", (10e-3, 10e-3, 5e-3), (0.0, 0.0, 0.0))
+    cases = []
+    n = 1 if quick else runs
+    for pair in MOVING_HOLE_PAIRS:
+        for v in speeds[:1] if quick else speeds:
+            for i in range(n):
+                off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
+                cases.append(Case(f"{pair} {1e3 * v:.0f} mm/s", pair, off, "tilt-and-align", unc, seed=i,
+                                  overrides=PUB4_SKILL, estimator=PUB4_ESTIMATOR, speed=v, camera=True))
+    if modalities:
+        for moving in (False, True):
+            for mod in ("touch", "vision", "both"):
+                for i in range(1 if quick else 3):
+                    off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
+                    est = {**PUB4_ESTIMATOR, "tactile": mod != "vision"}
+                    cases.append(Case(f"modality {mod}, {'moving' if moving else 'static'}", "square-peg", off,
+                                      "tilt-and-align", unc, seed=50 + i, overrides=PUB4_SKILL, estimator=est,
+                                      speed=0.002 if moving else 0.0, camera=mod != "touch"))
+    return cases
+
+
 def run_case(c: Case) -> dict:
     """One insertion; the JSON row of the experiment (ground truth enters only the evaluation)."""
     from dataclasses import replace
@@ -72,17 +135,26 @@ def run_case(c: Case) -> dict:
     from flexasm.skills.base import TimingMode
     from flexasm.skills.insert import InsertConfig, Uncertainty
 
-    cfg = replace(InsertConfig(strategy=c.strategy), **c.overrides)
+    base = InsertConfig(strategy=c.strategy)
+    cfg = replace(base, estimator=replace(base.estimator, **c.estimator), **c.overrides)
     kind, pos, rot = c.uncertainty
+    motion = camera = None
+    if c.speed > 0:
+        from flexasm.sim.environment import Carried
+
+        motion = Carried(speed=c.speed)
+    if c.camera:
+        camera = moving_hole_camera()
     t0 = time.perf_counter()
     run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)), seed=c.seed,
-                              timing=TimingMode(c.timing))
+                              timing=TimingMode(c.timing), env_motion=motion, camera=camera)
     return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
             "seed": c.seed, "timing_mode": run.timing_mode, "success": run.success, "outcome": run.outcome,
             "reason": run.reason, "execution_time_s": run.execution_time_s,
             "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
-            "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0}
+            "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
+            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none")}
 
 
 def _init_worker(threads: int) -> None:

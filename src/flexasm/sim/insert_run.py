@@ -25,9 +25,10 @@ if TYPE_CHECKING:
 from flexasm.skills.base import SkillMode, TimingMode
 from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
 
-# What the robot program is told about each scenario's hole (Publication 5 Table I where it applies).
+# What `flexasm insert` tells the robot program about each scenario's hole by default: within what the
+# default strategy (tilt-and-align) handles. The Publication 5 grids (+-20 mm) are `experiment locally-guided`.
 DEFAULT_UNCERTAINTY = {
-    "round-peg": Uncertainty("uniform", (20e-3, 20e-3, 5e-3)),  # Pub. 5: 40 x 40 x 10 mm
+    "round-peg": Uncertainty("uniform", (5e-3, 5e-3, 5e-3)),
     "profile-fixture": Uncertainty("uniform", (10e-3, 10e-3, 10e-3)),  # Pub. 2: a 20 mm cube
     "square-peg": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
     "round-in-square": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),

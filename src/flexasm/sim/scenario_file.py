@@ -78,7 +78,7 @@ class InsertScenarioSpec(_Strict):
     goal_H_CT: PoseSpec | None = None  # default: the environment part's frame T
     true_offset: PoseSpec = PoseSpec()  # simulation only: H_CbarC of the real hole
     uncertainty: UncertaintySpec | None = None
-    strategy: Literal["tilt-and-align", "locally-guided", "combined"] = "combined"
+    strategy: Literal["tilt-and-align", "locally-guided", "combined"] = "tilt-and-align"
     estimator: dict[str, Any] = Field(default_factory=dict)  # EstimatorConfig fields (SI units)
     skill: dict[str, Any] = Field(default_factory=dict)  # InsertConfig fields (SI units)
 
