@@ -605,3 +605,201 @@ def poisson_thin(candidates, radius, lo):
             keep[n] = j
             n += 1
     return keep[:n]
+
+
+# ---------------------------------------------------------------- contact sets of many poses
+
+
+@njit(fastmath=True, cache=True)
+def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c,
+                      cl_r, cl_s, band, fill, index, depth, start):
+    """One pose H_CD (4, 4) of `contact_sets`: shell points with phi > -band, in shell order.
+
+    fill False: only the number of points in the leaves whose bound reaches -band (an upper bound on the
+    set's size; no point is looked up). fill True: look the points of those leaves up and write the selected
+    ones' indices and phi to index, depth from `start` on; returns their number. A cluster or leaf whose
+    bound (phi at its centre + slack + min(out, radius), as in `_query_one`) is below -band holds no point of
+    the set, so skipping it changes nothing (`shell_depths` skips the same leaves).
+    """
+    ih = 1.0 / h
+    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
+    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
+    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
+    thr = -band
+    m = 0
+    for k in range(cl_c.shape[0]):
+        x, y, z = cl_c[k, 0], cl_c[k, 1], cl_c[k, 2]
+        v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                      a20 * x + a21 * y + a22 * z + b2)
+        if v + cl_s[k] + min(out, cl_r[k]) < thr:
+            continue
+        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
+            x, y, z = leaf_c[leaf, 0], leaf_c[leaf, 1], leaf_c[leaf, 2]
+            v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                          a20 * x + a21 * y + a22 * z + b2)
+            if v + leaf_s[leaf] + min(out, leaf_r[leaf]) < thr:
+                continue
+            if not fill:
+                m += leaf_start[leaf + 1] - leaf_start[leaf]
+                continue
+            for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                x, y, z = points[j, 0], points[j, 1], points[j, 2]
+                v = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                         a20 * x + a21 * y + a22 * z + b2)[0]
+                if v > thr:
+                    index[start + m] = j
+                    depth[start + m] = v
+                    m += 1
+    return m
+
+
+@njit(fastmath=True, cache=True)
+def _contact_set_range(lo, hi, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
+                       cl_c, cl_r, cl_s, band, fill, slot, index, depth, count):
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    for i in range(lo, hi):
+        count[i] = _contact_set_pose(H[i], grid, n0, n1, n2, origin, spacing, points, leaf_start, leaf_c, leaf_r,
+                                     leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, fill, index, depth, slot[i])
+
+
+@njit(cache=True)
+def _slots(count):
+    """Exclusive prefix sum (N + 1,) of count (N,)."""
+    slot = np.zeros(count.shape[0] + 1, np.int64)
+    for i in range(count.shape[0]):
+        slot[i + 1] = slot[i] + count[i]
+    return slot
+
+
+@njit(cache=True)
+def _compact(slot, count, index, depth):
+    """Close the gaps between the poses' slots: (index, depth, offsets (N + 1,))."""
+    offsets = _slots(count)
+    out_i = np.empty(offsets[-1], np.int64)
+    out_d = np.empty(offsets[-1])
+    for i in range(count.shape[0]):
+        for a in range(count[i]):
+            out_i[offsets[i] + a] = index[slot[i] + a]
+            out_d[offsets[i] + a] = depth[slot[i] + a]
+    return out_i, out_d, offsets
+
+
+@njit(fastmath=True, cache=True)
+def contact_sets_serial(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c,
+                        cl_r, cl_s, band):
+    """`contact_sets` on the calling thread (for a handful of poses)."""
+    n = H.shape[0]
+    count = np.empty(n, np.int64)
+    scratch_i = np.empty(0, np.int64)
+    scratch_d = np.empty(0)
+    zero = np.zeros(n, np.int64)
+    _contact_set_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
+                       cl_c, cl_r, cl_s, band, False, zero, scratch_i, scratch_d, count)
+    slot = _slots(count)
+    index = np.empty(slot[n], np.int64)
+    depth = np.empty(slot[n])
+    _contact_set_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
+                       cl_c, cl_r, cl_s, band, True, slot, index, depth, count)
+    return _compact(slot, count, index, depth)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def contact_sets(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r,
+                 cl_s, band, n_chunks):
+    """Contact sets of poses H_CD (N, 4, 4): the shell points with phi > -band, in parallel over poses.
+
+    Arguments as in `query` (band >= 0, a length). Two passes: the first counts the points of the leaves
+    whose bound reaches -band (no point lookups), the second looks those points up into per-pose slots of
+    that size; the slots are then closed up. Returns index (M,) int64 (shell point indices, in shell order
+    within a pose), depth (M,) (phi of those points: positive penetration, negative clearance > -band) and
+    offsets (N + 1,) int64: pose i owns index[offsets[i]:offsets[i + 1]]. The same points and values as
+    `shell_depths` per pose, `phi > -band` (its lookups are the same arithmetic up to rounding: it
+    transforms points with a matrix product).
+    """
+    n = H.shape[0]
+    count = np.empty(n, np.int64)
+    scratch_i = np.empty(0, np.int64)
+    scratch_d = np.empty(0)
+    zero = np.zeros(n, np.int64)
+    n_chunks = max(1, min(n, n_chunks))
+    for c in prange(n_chunks):
+        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
+                           leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, False, zero,
+                           scratch_i, scratch_d, count)
+    slot = _slots(count)
+    index = np.empty(slot[n], np.int64)
+    depth = np.empty(slot[n])
+    for c in prange(n_chunks):
+        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
+                           leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, True, slot, index,
+                           depth, count)
+    return _compact(slot, count, index, depth)
+
+
+# ---------------------------------------------------------------- twist spaces of many contact sets
+
+
+@njit(cache=True)
+def wrench_grams(points, normals, offsets, tol, noise_margin):
+    """Normalised wrench Gram matrices of S contact sets (`twist_space.contact_spaces_batch`).
+
+    points, normals (K, 3) (unit normals), set i = rows offsets[i]:offsets[i + 1]. Per set: centroid c,
+    RMS spread L of the points about c, max |p| (over coordinates), the coincident-point floor
+    noise_margin * eps * max|p| / tol (L <= floor or L = 0: coincident points, moments zero) and
+    G = sum_j w_j w_j^T with w_j = (n_j, (p_j - c) x n_j / L), the 6 x 6 W_n W_n^T of `twist_space`'s
+    module doc. Returns c (S, 3), L (S,) (the spread, also where coincident), maxabs (S,), floor (S,),
+    G (S, 6, 6); zeros for empty sets.
+    No fastmath: the sums go in order, as the plain-numpy reference (tests) computes them up to rounding.
+    """
+    S = offsets.shape[0] - 1
+    eps = np.finfo(np.float64).eps
+    c = np.zeros((S, 3))
+    L = np.zeros(S)
+    maxabs = np.zeros(S)
+    floor = np.zeros(S)
+    G = np.zeros((S, 6, 6))
+    w = np.empty(6)
+    for i in range(S):
+        lo, hi = offsets[i], offsets[i + 1]
+        k = hi - lo
+        if k == 0:
+            continue
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        mx = 0.0
+        for j in range(lo, hi):
+            s0 += points[j, 0]
+            s1 += points[j, 1]
+            s2 += points[j, 2]
+            mx = max(mx, abs(points[j, 0]), abs(points[j, 1]), abs(points[j, 2]))
+        c0, c1, c2 = s0 / k, s1 / k, s2 / k
+        ssq = 0.0
+        for j in range(lo, hi):
+            d0, d1, d2 = points[j, 0] - c0, points[j, 1] - c1, points[j, 2] - c2
+            ssq += d0 * d0 + d1 * d1 + d2 * d2
+        Li = math.sqrt(ssq / k)
+        fl = noise_margin * eps * mx / tol
+        inv = 0.0 if (Li <= fl or Li == 0.0) else 1.0 / Li
+        for j in range(lo, hi):
+            d0, d1, d2 = points[j, 0] - c0, points[j, 1] - c1, points[j, 2] - c2
+            n0, n1, n2 = normals[j, 0], normals[j, 1], normals[j, 2]
+            w[0] = n0
+            w[1] = n1
+            w[2] = n2
+            w[3] = (d1 * n2 - d2 * n1) * inv
+            w[4] = (d2 * n0 - d0 * n2) * inv
+            w[5] = (d0 * n1 - d1 * n0) * inv
+            for a in range(6):
+                for b in range(a, 6):
+                    G[i, a, b] += w[a] * w[b]
+        for a in range(6):
+            for b in range(a + 1, 6):
+                G[i, b, a] = G[i, a, b]
+        c[i, 0] = c0
+        c[i, 1] = c1
+        c[i, 2] = c2
+        L[i] = Li
+        maxabs[i] = mx
+        floor[i] = fl
+    return c, L, maxabs, floor, G

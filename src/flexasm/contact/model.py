@@ -198,6 +198,29 @@ class ContactModel:
         sel = phi > -band
         return ps.points[sel], ps.normals[sel], phi[sel]
 
+    def contact_sets(self, H_CD, band: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`contact_set` for many poses H_CD (N, 4, 4) at once, flat with per-pose offsets.
+
+        Returns points_D (M, 3), normals_D (M, 3), depth (M,) and offsets (N + 1,) int64: pose i's set is
+        rows offsets[i]:offsets[i + 1], the same points in the same (shell) order as `contact_set(H_CD[i])`
+        (compiled, culled by clusters and leaves: `kernels.contact_sets`). band: default d_t.
+        """
+        band = self.d_t if band is None else float(band)
+        if not (math.isfinite(band) and band >= 0):
+            raise ConfigError("contact_sets.band", band, "must be a non-negative length in metres")
+        H, _ = _poses(H_CD)
+        vm, ps = self.voxelmap, self.pointshell
+        args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.leaf_start, ps.leaf_centres,
+                ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres, ps.cluster_radii,
+                self.cluster_slack, band)
+        if len(H) < _SERIAL_BELOW:
+            index, depth, offsets = kernels.contact_sets_serial(*args)
+        else:
+            with threads(self.num_threads):
+                index, depth, offsets = kernels.contact_sets(*args, 8 * numba.get_num_threads())
+        return ps.points[index], ps.normals[index], depth, offsets
+
 
 def cluster_slack(voxelmap: VoxelMap, radii: np.ndarray) -> np.ndarray:
     """Per leaf or cluster (radii): how far above phi(centre) the interpolated distance of its points can reach.

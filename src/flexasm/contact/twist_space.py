@@ -66,11 +66,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexasm.contact import kernels
+
 __all__ = [
     "ContactSpaces",
+    "ContactSpacesBatch",
     "DEFAULT_TOL",
     "constraint_filter",
+    "constraint_filter_batch",
     "contact_spaces",
+    "contact_spaces_batch",
     "contact_wrenches",
     "twist_filter",
     "twist_space",
@@ -335,3 +340,159 @@ def constraint_filter(T, M=None) -> np.ndarray:
     ``T^#`` as in :func:`twist_filter` (with ``M``: eq. 24, kinetic-energy metric).
     """
     return np.eye(6) - twist_filter(T, M)
+
+
+# ---------------------------------------------------------------- many contact sets at once
+
+
+@dataclass(frozen=True)
+class ContactSpacesBatch:
+    """Twist and wrench spaces of ``S`` contact sets (see :func:`contact_spaces_batch`).
+
+    Attributes:
+        basis: ``(S, 6, 6)`` orthonormal; for set ``i`` its first ``dim[i]``
+            columns span the twist space and the remaining ``rank[i]`` the
+            wrench space (the two are Euclidean-orthogonal complements, by
+            reciprocity).
+        rank: ``(S,)`` int, as :attr:`ContactSpaces.rank`.
+        singular_values: ``(S, 6)`` descending, as
+            :attr:`ContactSpaces.singular_values` padded with zeros where a set
+            has fewer than 6 contacts.
+        length_scale: ``(S,)``, centroid: ``(S, 3)``, as in :class:`ContactSpaces`.
+    """
+
+    basis: np.ndarray  # (S, 6, 6)
+    rank: np.ndarray  # (S,)
+    singular_values: np.ndarray  # (S, 6)
+    length_scale: np.ndarray  # (S,)
+    centroid: np.ndarray  # (S, 3)
+
+    @property
+    def dim(self) -> np.ndarray:
+        """``(S,)`` dimensions of the twist spaces, ``6 - rank``."""
+        return 6 - self.rank
+
+    def T(self, i: int) -> np.ndarray:
+        """``(6, dim[i])`` orthonormal twist-space basis of set ``i``."""
+        return self.basis[i, :, : 6 - int(self.rank[i])]
+
+    def W(self, i: int) -> np.ndarray:
+        """``(6, rank[i])`` orthonormal wrench-space basis of set ``i``."""
+        return self.basis[i, :, 6 - int(self.rank[i]) :]
+
+    def constraint_filter(self, M=None) -> np.ndarray:
+        """``(S, 6, 6)`` twist filters ``C = I - T T^#`` (eq. 23); see :func:`constraint_filter_batch`."""
+        return constraint_filter_batch(self.basis, self.dim, M)
+
+
+def _check_offsets(offsets, K: int) -> np.ndarray:
+    off = np.asarray(offsets)
+    if off.ndim != 1 or off.size < 1 or not np.issubdtype(off.dtype, np.integer):
+        raise ValueError(f"offsets must be a 1-D integer array (S + 1,), got {off.dtype} {off.shape}")
+    off = off.astype(np.int64)
+    if off[0] != 0 or off[-1] != K or np.any(np.diff(off) < 0):
+        raise ValueError(f"offsets must rise from 0 to the number of contacts {K}, got {off[0]}..{off[-1]}")
+    return off
+
+
+def contact_spaces_batch(points, normals, offsets, tol: float = DEFAULT_TOL) -> ContactSpacesBatch:
+    """:func:`contact_spaces` of ``S`` contact sets at once, without a Python loop over the sets.
+
+    Set ``i`` is ``points[offsets[i]:offsets[i + 1]]`` with its normals (it
+    may be empty). Same normalisation (centroid, RMS length scale, coincident
+    points) and the same rank rule ``s_j > tol * s_max`` as
+    :func:`contact_spaces`, but the singular values and left singular vectors
+    of the normalised ``(6, K_i)`` wrench matrix ``W_n`` come from the
+    eigen-decomposition of the ``6 x 6`` matrix ``W_n W_n^T`` (eigenvalues
+    ``s^2``), batched with ``np.linalg.eigh``; the twist basis is
+    ``Nw^T U[:, r:]`` orthonormalised, as there (one batched QR of
+    ``Nw^T U`` also gives the wrench basis, its orthogonal complement).
+
+    Squaring halves the digits of the small singular values, so a set whose
+    decision could go the other way by rounding (an ``s_j^2`` within the
+    rounding bound of ``(tol s_max)^2``, or a length scale within 1e-9 of the
+    coincident-point floor) is decided by :func:`contact_spaces` itself: the
+    ranks are those of :func:`contact_spaces`, set by set, and the spaces the
+    same up to rounding. With ``tol`` well above 1e-7 such sets are rare.
+
+    Args:
+        points: ``(K, 3)`` all sets' contact points, set after set.
+        normals: ``(K, 3)`` their normals (normalised here).
+        offsets: ``(S + 1,)`` integers from 0 to K, non-decreasing.
+        tol: relative tolerance on the singular values, in (0, 1).
+    """
+    tol = _check_tol(tol)
+    P, N = _points_normals(points, normals)
+    N_in = np.asarray(normals, dtype=float).reshape(N.shape)  # as given, for contact_spaces (below)
+    K = P.shape[0]
+    off = _check_offsets(offsets, K)
+    S = off.size - 1
+    counts = np.diff(off)  # (S,)
+    nonempty = counts > 0
+    c, L, maxabs, floor, G = kernels.wrench_grams(P, N, off, tol, _NOISE_MARGIN)  # W_n W_n^T per set, (S, 6, 6)
+    coincident = (L <= floor) | (L == 0.0)  # as the kernel decided
+    borderline = nonempty & (np.abs(L - floor) <= 1e-9 * floor)
+    L = np.where(coincident, 0.0, L)
+    inv_L = np.where(coincident, 0.0, 1.0 / np.where(coincident, 1.0, L))
+    lam, V = np.linalg.eigh(G)  # ascending (S, 6), (S, 6, 6)
+    lam = lam[:, ::-1].copy()  # descending, as the singular values
+    lam[np.arange(6)[None, :] >= counts[:, None]] = 0.0  # a set of K_i < 6 contacts has K_i singular values
+    lam = np.maximum(lam, 0.0)
+    s = np.sqrt(lam)
+    s_max = s[:, 0]
+    thr = tol * s_max
+    rank = np.count_nonzero(s > thr[:, None], axis=1)
+    # Which decisions rounding could flip: the SVD's and the moments' rounding (centroid, cross products)
+    # bound |s_j - s_j_true| by ds; forming and decomposing G bound |lam_j - s_j_true^2| by dl.
+    eps = np.finfo(float).eps
+    ds = 16.0 * eps * (s_max + np.sqrt(counts) * (1.0 + maxabs * inv_L))
+    dl = 2.0 * thr * ds + ds * ds + 64.0 * (counts + 6) * eps * lam[:, 0]
+    near = np.abs(lam - (thr * thr)[:, None]) <= dl[:, None]
+    near[np.arange(6)[None, :] >= counts[:, None]] = False
+    redo = np.flatnonzero(nonempty & (borderline | near.any(axis=1)))
+    # Twist space Nw^T U[:, r:] first, then the rest, orthonormalised column after column.
+    U = V  # columns ascending in s: the twist-space directions U[:, r:] of contact_spaces first
+    sN = np.where(coincident, 1.0, inv_L)[:, None, None]  # the 1 / L of Nw (1 for coincident points)
+    B = U.copy()  # Nw^T U, Nw^T (u, u') = (u + c x u' / L, u' / L)
+    B[:, :3, :] += sN * np.cross(c[:, None, :], U[:, 3:, :].transpose(0, 2, 1)).transpose(0, 2, 1)
+    B[:, 3:, :] *= sN
+    Q, _ = np.linalg.qr(B)  # (S, 6, 6)
+    Q[~nonempty] = np.eye(6)
+    rank[~nonempty] = 0
+    s[~nonempty] = 0.0
+    for i in redo:  # decided exactly as contact_spaces decides
+        sp = contact_spaces(P[off[i]:off[i + 1]], N_in[off[i]:off[i + 1]], tol)
+        Q[i] = np.concatenate([sp.T, sp.W], axis=1)
+        rank[i] = sp.rank
+        s[i] = 0.0
+        s[i, : sp.singular_values.size] = sp.singular_values
+        L[i] = sp.length_scale
+        c[i] = sp.centroid
+    return ContactSpacesBatch(basis=Q, rank=rank, singular_values=s, length_scale=L, centroid=c)
+
+
+def constraint_filter_batch(basis, dim, M=None) -> np.ndarray:
+    """Twist filters ``C = I - T (T^T M T)^-1 T^T M`` (eq. 23-24) of many twist spaces. -> ``(S, 6, 6)``.
+
+    Args:
+        basis: ``(S, 6, 6)`` whose first ``dim[i]`` columns are an orthonormal
+            basis of twist space ``i`` (e.g. :attr:`ContactSpacesBatch.basis`).
+        dim: ``(S,)`` dimensions of the twist spaces (0..6).
+        M: ``(6, 6)`` or ``(S, 6, 6)`` symmetric positive-definite weights
+            (as in :func:`twist_filter`); None: the Euclidean ``I``.
+    """
+    Q = np.asarray(basis, dtype=float)
+    if Q.ndim != 3 or Q.shape[1:] != (6, 6):
+        raise ValueError(f"basis must have shape (S, 6, 6), got {Q.shape}")
+    S = Q.shape[0]
+    dim = np.asarray(dim)
+    if dim.shape != (S,) or np.any(dim < 0) or np.any(dim > 6):
+        raise ValueError(f"dim must have shape ({S},) with values in 0..6")
+    M = np.eye(6) if M is None else np.asarray(M, dtype=float)
+    if M.shape not in ((6, 6), (S, 6, 6)) or not np.all(np.isfinite(M)):
+        raise ValueError(f"M must be a finite (6, 6) or ({S}, 6, 6) matrix, got {M.shape}")
+    keep = np.arange(6)[None, :] < dim[:, None]  # (S, 6) the twist-space columns
+    T = Q * keep[:, None, :]  # (S, 6, 6), other columns zero
+    TtM = T.transpose(0, 2, 1) @ M  # (S, 6, 6), rows of the other columns zero
+    G = TtM @ T + np.eye(6) * (~keep)[:, None, :]  # T^T M T, identity on the other columns
+    return np.eye(6) - T @ np.linalg.solve(G, TtM)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexasm.contact.twist_space import contact_spaces
+from flexasm.contact.twist_space import contact_spaces, contact_spaces_batch
 from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
@@ -89,6 +89,15 @@ class ConstraintBased:
         self.n_compensated = 0  # samples moved in the last step, for diagnostics
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        return self._propagate(X, measurement, rng, self._compensations)
+
+    def _propagate_reference(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        """`propagate` with one contact set and twist space per sample (`_compensation`), for the tests."""
+        def per_sample(X_i, t_D, w_i, q):
+            return np.array([self._compensation(x, t_D, w, q) for x, w in zip(X_i, w_i)])
+        return self._propagate(X, measurement, rng, per_sample)
+
+    def _propagate(self, X, measurement, rng, compensations) -> np.ndarray:
         base, ev = self._base, self.evaluator
         t_D, dt, prev = base._twist_and_dt(measurement)
         out = X.copy()
@@ -98,13 +107,31 @@ class ConstraintBased:
             power = w @ t_D  # eq. 13
             idx = np.flatnonzero(power * dt < 0)  # eq. 14: negative virtual energy
             if idx.size:
-                t_i = np.array([self._compensation(X[i], t_D, w[i], prev.q) for i in idx])
+                t_i = compensations(X[idx], t_D, w[idx], prev.q)  # (n, 6) in D
                 out[idx] = base._move(X[idx], t_i, dt, measurement.q)
                 self.n_compensated = int(idx.size)
         return out + rng.standard_normal(X.shape) * self.sigma
 
+    def _compensations(self, X: np.ndarray, t_D: np.ndarray, w_D: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Eq. 23-25 for samples X (n, 6) with wrenches w_D (n, 6): all contact sets, twist spaces and
+        filters at once (`ContactModel.contact_sets`, `contact_spaces_batch`). -> (n, 6) twists in D."""
+        ev = self.evaluator
+        H_CD = ev.H_CD(X, q)  # (n, 4, 4)
+        points, normals, _, offsets = ev.contact.contact_sets(H_CD, band=self.band)
+        spaces = contact_spaces_batch(points, normals, offsets, tol=self.tol)  # twist spaces in D
+        Ad = se3.adjoint(H_CD)  # (n, 6, 6)
+        M_D = Ad.transpose(0, 2, 1) @ self.M_C @ Ad  # the environment part's inertia seen from D
+        Ct = spaces.constraint_filter(M_D) @ t_D  # (n, 6)
+        denom = np.einsum("ni,ni->n", Ct, w_D)
+        ok = np.abs(denom) >= 1e-12
+        scale = np.where(ok, (w_D @ t_D) / np.where(ok, denom, 1.0), 0.0)
+        return scale[:, None] * Ct
+
     def _compensation(self, x: np.ndarray, t_D: np.ndarray, w_D: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Eq. 23-25: t = (t.w / (t^T C^T w)) C t with C = I - T (T^T M T)^-1 T^T M, all in D."""
+        """One sample of `_compensations` (the per-sample reference).
+
+        Eq. 23-25: t = (t.w / (t^T C^T w)) C t with C = I - T (T^T M T)^-1 T^T M, all in D.
+        """
         ev = self.evaluator
         H_CD = ev.H_CD(x[None], q)[0]
         points, normals, _ = ev.contact.contact_set(H_CD, band=self.band)
