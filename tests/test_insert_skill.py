@@ -113,3 +113,20 @@ def test_insert_cli_writes_a_report(tmp_path):
     rep = tmp_path / "rep"
     for name in ("summary.json", "sample_evolution.png", "commands.png", "errors.png", "recording/meta.json"):
         assert (rep / name).exists(), name
+
+
+@pytest.mark.parametrize("experiment", ["locally-guided", "moving-hole"])
+def test_insertion_experiments_run_end_to_end(experiment, tmp_path):
+    r = subprocess.run([EXE, "experiment", experiment, "--smoke", "--json", "--workers", "1", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["simulated"] and len(out["runs"]) == 1 and out["paper"]
+    run = out["runs"][0]
+    for k in ("case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg"):
+        assert k in run
+    assert run["timing_mode"] == "realtime"
+    assert np.isfinite(run["position_error_mm"]) and run["outcome"] in {o.value for o in SkillOutcome}
+    (case, s), = out["summary"].items()
+    assert {"success_rate", "mean_execution_time_s", "mean_position_error_mm"} <= set(s)
+    assert (tmp_path / "runs.jsonl").exists() and (tmp_path / "result.json").exists()

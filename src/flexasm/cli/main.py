@@ -208,6 +208,7 @@ def experiment_locally_guided(
     out: Path = typer.Option(Path("out/experiments/locally-guided"), help="folder for runs.jsonl and result.json"),
     strategy: str = typer.Option("locally-guided", help="locally-guided | combined | tilt-and-align"),
     quick: bool = typer.Option(False, help="4 round and 4 profile runs instead of 25 + 20"),
+    smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
     case: Optional[str] = typer.Option(None, help="only 'round' or 'profile'"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
@@ -217,13 +218,16 @@ def experiment_locally_guided(
     from rich.table import Table
 
     from flexasm.experiments.insertion_campaign import (GOALS_LOCALLY_GUIDED, PAPER_LOCALLY_GUIDED,
-                                                        locally_guided_cases, run_campaign, summarise, write_json)
+                                                        locally_guided_cases, run_campaign, smoke, summarise,
+                                                        write_json)
 
     if strategy not in ("tilt-and-align", "locally-guided", "combined"):
         raise ConfigError("--strategy", strategy, "must be tilt-and-align, locally-guided or combined")
     if case not in (None, "round", "profile"):
         raise ConfigError("--case", case, "must be 'round' or 'profile'")
     cases = locally_guided_cases(strategy, (case,) if case else ("round", "profile"), quick=quick)
+    if smoke_run:
+        cases = smoke(cases)
     with _progress(not as_json) as prog:
         task = prog.add_task("locally-guided", total=len(cases), t=0.0)
         rows = run_campaign(cases, out, workers, ray_address,
@@ -247,6 +251,84 @@ def experiment_locally_guided(
     Console().print(t)
     Console().print(f"outcomes: {', '.join(f'{k}: {v}' for k, v in ((n, s['outcomes']) for n, s in result['summary'].items()))}")
     Console().print(f"runs and summary: {out / 'result.json'}")
+
+
+@exp_app.command("moving-hole")
+def experiment_moving_hole(
+    out: Path = typer.Option(Path("out/experiments/moving-hole"), help="folder for runs.jsonl and result.json"),
+    runs: int = typer.Option(10, min=1, help="runs per pair and speed (Publication 4: 10)"),
+    quick: bool = typer.Option(False, help="one run per pair at 2 mm/s and one per modality case"),
+    modalities: bool = typer.Option(True, "--modalities/--no-modalities", help="also the Fig. 16 comparison"),
+    smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
+    workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Publication 4 Sec. 6 (simulated): vision and touch with a carried hole, beside Table 2 and Fig. 16."""
+    from rich.table import Table
+
+    from flexasm.experiments.insertion_campaign import (GOALS_MOVING_HOLE, PAPER_MOVING_HOLE, moving_hole_cases,
+                                                        run_campaign, smoke, summarise, write_json)
+
+    cases = moving_hole_cases(runs, modalities=modalities, quick=quick)
+    if smoke_run:
+        cases = smoke(cases)
+    with _progress(not as_json) as prog:
+        task = prog.add_task("moving-hole", total=len(cases), t=0.0)
+        rows = run_campaign(cases, out, workers, ray_address, progress=lambda k, n: prog.update(task, completed=k))
+    result = summarise(rows, PAPER_MOVING_HOLE, GOALS_MOVING_HOLE)
+    write_json(result, out / "result.json")
+    if as_json:
+        typer.echo(json.dumps(result, default=float))
+        return
+    t = Table(title="Publication 4, simulated (tilt-and-align, realtime; paper: 10/10 per pair at 2 mm/s)")
+    for col in ("case", "runs", "success", "final error mm (successful)", "outcomes"):
+        t.add_column(col)
+    for name, s in result["summary"].items():
+        t.add_row(name, str(s["runs"]), f"{s['success_rate']:.0%}", f"{s['mean_position_error_mm']:.2f}",
+                  ", ".join(f"{k} {v}" for k, v in s["outcomes"].items()))
+    Console().print(t)
+    Console().print(f"paper: {PAPER_MOVING_HOLE['mean_final_error_mm']} mm mean final error; runs: {out / 'result.json'}")
+
+
+@exp_app.command("automate")
+def experiment_automate(
+    subset: int = typer.Option(3, "--subset", min=1, help="the first K AutoMate assemblies (sorted by name)"),
+    runs: int = typer.Option(2, "--runs", min=1, help="runs per assembly (hole offsets drawn in +-2 mm, +-2 deg)"),
+    out: Path = typer.Option(Path("out/experiments/automate"), help="folder for runs.jsonl and result.json"),
+    strategy: str = typer.Option("locally-guided", help="locally-guided | combined | tilt-and-align"),
+    seed: int = typer.Option(0, help="seed of the first assembly's first run (recorded per run)"),
+    timeout_s: Optional[float] = typer.Option(None, "--timeout-s", min=1.0,
+                                              help="simulated seconds before a run gives up (default: the skill's)"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Issue 6 item 5: locally guided insertion of AutoMate plugs into their sockets (+-2 mm, +-2 deg)."""
+    from rich.table import Table
+
+    from flexasm.experiments.automate_insert import run_experiment
+    from flexasm.experiments.insertion_campaign import write_json
+
+    with _progress(not as_json) as prog:
+        task = prog.add_task("automate", total=subset * runs, t=0.0)
+        result = run_experiment(out, subset=subset, runs=runs, strategy=strategy, seed=seed, timeout_s=timeout_s,
+                                progress=lambda k, n: prog.update(task, completed=k, total=n))
+    write_json(result, out / "result.json")
+    if as_json:
+        typer.echo(json.dumps(result, default=float))
+        return
+    t = Table(title=f"AutoMate plugs into sockets, simulated ({strategy}, realtime, +-2 mm, +-2 deg)")
+    for col in ("assembly", "runs", "success", "time s", "pos. err mm", "rot. err deg", "wall s/run", "outcomes"):
+        t.add_column(col)
+    for name, s in result["summary"].items():
+        t.add_row(name, str(s["runs"]), f"{s['success_rate']:.0%}", f"{s['mean_execution_time_s']:.1f}",
+                  f"{s['mean_position_error_mm']:.2f}", f"{s['mean_rotation_error_deg']:.2f}",
+                  f"{s['mean_wall_s_per_run']:.0f}", ", ".join(f"{k}: {v}" for k, v in s["outcomes"].items()))
+    c = Console()
+    c.print(t)
+    for r in result["runs"]:
+        if not r["success"]:
+            c.print(f"{r['case']}: {r['outcome']}: {r['reason']}")
+    c.print(f"goal: {result['goals']['success_rate']}; runs and summary: {out / 'result.json'}")
 
 
 @exp_app.command("sliding-workpiece")
