@@ -130,3 +130,12 @@ def test_insertion_experiments_run_end_to_end(experiment, tmp_path):
     (case, s), = out["summary"].items()
     assert {"success_rate", "mean_execution_time_s", "mean_position_error_mm"} <= set(s)
     assert (tmp_path / "runs.jsonl").exists() and (tmp_path / "result.json").exists()
+
+
+def test_campaign_records_a_refused_case_and_goes_on():
+    from flexasm.experiments.insertion_campaign import Case, run_case
+
+    row = run_case(Case("round", "round-peg", (10.0, 10.0, 0.0), "tilt-and-align",
+                        ("uniform", (20e-3, 20e-3, 5e-3), (0.0, 0.0, 0.0))))
+    assert row["outcome"] == "setup_failed" and not row["success"]
+    assert "more than strategy 'tilt-and-align' handles" in row["reason"]

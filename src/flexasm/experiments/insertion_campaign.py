@@ -131,6 +131,7 @@ def run_case(c: Case) -> dict:
     """One insertion; the JSON row of the experiment (ground truth enters only the evaluation)."""
     from dataclasses import replace
 
+    from flexasm.errors import FlexasmError
     from flexasm.sim.insert_run import run_insertion
     from flexasm.skills.base import TimingMode
     from flexasm.skills.insert import InsertConfig, Uncertainty
@@ -146,8 +147,17 @@ def run_case(c: Case) -> dict:
     if c.camera:
         camera = moving_hole_camera()
     t0 = time.perf_counter()
-    run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)), seed=c.seed,
-                              timing=TimingMode(c.timing), env_motion=motion, camera=camera)
+    try:
+        run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)),
+                                  seed=c.seed, timing=TimingMode(c.timing), env_motion=motion, camera=camera)
+    except FlexasmError as e:  # refused before the run (e.g. more uncertainty than the strategy handles)
+        nan = float("nan")
+        return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
+                "seed": c.seed, "timing_mode": c.timing, "success": False, "outcome": "setup_failed",
+                "reason": " ".join(str(e).split()), "execution_time_s": nan, "position_error_mm": nan,
+                "rotation_error_deg": nan, "estimate_error_mm": nan, "max_contact_force_n": nan,
+                "median_compute_ms": nan, "wall_s": time.perf_counter() - t0, "speed_mm_s": 1e3 * c.speed,
+                "camera": "none"}
     return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
             "seed": c.seed, "timing_mode": run.timing_mode, "success": run.success, "outcome": run.outcome,
             "reason": run.reason, "execution_time_s": run.execution_time_s,
@@ -215,7 +225,8 @@ def summarise(rows: list[dict], paper: dict, goals: dict) -> dict:
             "mean_position_error_mm": float(np.mean([r["position_error_mm"] for r in ok])) if ok else float("nan"),
             "mean_estimate_error_mm": float(np.mean([r["estimate_error_mm"] for r in ok])) if ok else float("nan"),
             "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in dict.fromkeys(r["outcome"] for r in rs)},
-            "median_compute_ms": float(np.median([r["median_compute_ms"] for r in rs])),
+            "median_compute_ms": float(np.nanmedian([r["median_compute_ms"] for r in rs]))
+            if any(np.isfinite(r["median_compute_ms"]) for r in rs) else float("nan"),
         }
     runs = [{k: r[k] for k in ("case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg")}
             | {k: r[k] for k in r if k not in ("case", "success", "execution_time_s", "position_error_mm",
