@@ -140,3 +140,25 @@ def test_sliding_part_under_the_planar_impedance(axis, force, moves):
         assert abs(dp[1]) < 1e-4
     else:
         assert dp[0] == pytest.approx(force / 5000.0, rel=0.05)
+
+
+def test_part_friction_is_set_on_both_parts_and_checked():
+    from dataclasses import replace
+
+    from flexasm.errors import ConfigError
+    from flexasm.sim.scenarios import get_scenario
+    from flexasm.sim.workcell import Workcell
+
+    cfg = get_scenario("round-peg").build().workcell
+    wc = Workcell(replace(cfg, part_friction=0.15))
+    m = wc.model
+    for body in (wc.held_body, wc.env_body):
+        mask = m.geom_bodyid == body
+        assert mask.any() and np.all(m.geom_friction[mask, 0] == 0.15)
+    from flexasm.sim.part_geoms import CONTACT
+
+    default = Workcell(cfg).model
+    colliding = (default.geom_bodyid == wc.env_body) & ((default.geom_contype != 0) | (default.geom_conaffinity != 0))
+    assert colliding.any() and np.all(default.geom_friction[colliding, 0] == CONTACT.friction[0])
+    with pytest.raises(ConfigError, match="part_friction"):
+        replace(cfg, part_friction=-1.0)

@@ -260,6 +260,7 @@ def experiment_moving_hole(
     quick: bool = typer.Option(False, help="one run per pair at 2 mm/s and one per modality case"),
     modalities: bool = typer.Option(True, "--modalities/--no-modalities", help="also the Fig. 16 comparison"),
     smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
+    friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
     as_json: bool = typer.Option(False, "--json"),
@@ -270,7 +271,7 @@ def experiment_moving_hole(
     from flexasm.experiments.insertion_campaign import (GOALS_MOVING_HOLE, PAPER_MOVING_HOLE, moving_hole_cases,
                                                         run_campaign, smoke, summarise, write_json)
 
-    cases = moving_hole_cases(runs, modalities=modalities, quick=quick)
+    cases = moving_hole_cases(runs, modalities=modalities, quick=quick, friction=friction)
     if smoke_run:
         cases = smoke(cases)
     with _progress(not as_json) as prog:

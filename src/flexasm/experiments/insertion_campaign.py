@@ -43,6 +43,7 @@ class Case:
     estimator: dict = field(default_factory=dict)  # EstimatorConfig fields over Publication 5's
     speed: float = 0.0  # m/s of the carried hole (Publication 4), 0: static
     camera: bool = False  # the fixed camera of Publication 4, its detections fused
+    friction: float | None = None  # sliding friction between the parts; None: the parts' own (0.3)
 
 
 def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
@@ -102,7 +103,8 @@ def moving_hole_camera():
     return CameraSensorConfig(H_BV=H_BV)
 
 
-def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False) -> list[Case]:
+def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False,
+                      friction: float | None = None) -> list[Case]:
     """Publication 4 Sec. 6: each pair with the hole carried at each speed (vision + touch), offsets drawn in
     +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the square pair."""
     rng = np.random.default_rng(4)
@@ -114,7 +116,8 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
             for i in range(n):
                 off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
                 cases.append(Case(f"{pair} {1e3 * v:.0f} mm/s", pair, off, "tilt-and-align", unc, seed=i,
-                                  overrides=PUB4_SKILL, estimator=PUB4_ESTIMATOR, speed=v, camera=True))
+                                  overrides=PUB4_SKILL, estimator=PUB4_ESTIMATOR, speed=v, camera=True,
+                                  friction=friction))
     if modalities:
         for moving in (False, True):
             for mod in ("touch", "vision", "both"):
@@ -123,7 +126,7 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
                     est = {**PUB4_ESTIMATOR, "tactile": mod != "vision"}
                     cases.append(Case(f"modality {mod}, {'moving' if moving else 'static'}", "square-peg", off,
                                       "tilt-and-align", unc, seed=50 + i, overrides=PUB4_SKILL, estimator=est,
-                                      speed=0.002 if moving else 0.0, camera=mod != "touch"))
+                                      speed=0.002 if moving else 0.0, camera=mod != "touch", friction=friction))
     return cases
 
 
@@ -149,7 +152,8 @@ def run_case(c: Case) -> dict:
     t0 = time.perf_counter()
     try:
         run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)),
-                                  seed=c.seed, timing=TimingMode(c.timing), env_motion=motion, camera=camera)
+                                  seed=c.seed, timing=TimingMode(c.timing), env_motion=motion, camera=camera,
+                                  part_friction=c.friction)
     except FlexasmError as e:  # refused before the run (e.g. more uncertainty than the strategy handles)
         nan = float("nan")
         return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
@@ -164,7 +168,7 @@ def run_case(c: Case) -> dict:
             "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
-            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none")}
+            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction}
 
 
 def _init_worker(threads: int) -> None:

@@ -67,7 +67,7 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
                   uncertainty: Uncertainty | None = None, seed: int = 0, timing: TimingMode = TimingMode.REALTIME,
                   record: Path | None = None, sensor: SensorConfig | None = None,
                   progress: Callable[[dict], None] | None = None, contact=None, env_motion=None,
-                  camera: CameraSensorConfig | None = None) -> tuple[InsertRun, InsertPart, list]:
+                  camera: CameraSensorConfig | None = None, part_friction: float | None = None) -> tuple[InsertRun, InsertPart, list]:
     """One adaptive insertion with the hole at `offset_mm` (x, y, z[, alpha, beta, gamma deg]) from nominal.
 
     env_motion: how the hole moves (`Carried`, `Sliding`), None: it stays; camera: a fixed camera whose
@@ -85,7 +85,7 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
     skill = InsertPart(wc_cfg.held, wc_cfg.env, wc_cfg.arm.robot_model(), inst.H_BCbar, unc, inst.H_CT, config,
                        path=path, contact=contact, seed=seed, camera=pinhole)
     skill.check()  # before anything runs: the parts fit, the uncertainty suits the strategy
-    wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose(), env_motion=env_motion))
+    wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose(), env_motion=env_motion, part_friction=part_friction))
     sensor_cam = None
     if camera is not None:
         from flexasm.sim.camera_sensor import CameraSensor

@@ -84,6 +84,14 @@ class WorkcellConfig:
     arm: ArmConfig = field(default_factory=ArmConfig)
     env_motion: EnvMotion = None  # None: the environment part stays where it is
     table_top_z: float = 0.0  # m, in B
+    # Sliding friction coefficient of every geom of the held and the environment part. None: the parts'
+    # own (`part_geoms.CONTACT`: 0.3, anodised aluminium). The virtual contact model has no friction, so
+    # this is the largest unmodelled force the estimator meets.
+    part_friction: float | None = None
+
+    def __post_init__(self):
+        if self.part_friction is not None and not (np.isfinite(self.part_friction) and self.part_friction >= 0):
+            raise ConfigError("part_friction", self.part_friction, "must be a finite number >= 0")
 
 
 class Workcell:
@@ -105,6 +113,9 @@ class Workcell:
         self.site_D = m.site("D").id
         self.held_body = m.body("held").id
         self.env_body = m.body("env").id
+        if cfg.part_friction is not None:  # MuJoCo takes the larger of two geoms' coefficients: set both parts
+            for body in (self.held_body, self.env_body):
+                m.geom_friction[m.geom_bodyid == body, 0] = cfg.part_friction
         lo, hi = m.jnt_range[self.joint_ids].T
         seed = 0.5 * (lo + hi) if cfg.arm.q_seed is None else np.asarray(cfg.arm.q_seed, dtype=float)
         q0 = self.solve_ik(cfg.H_BD_start, seed)
