@@ -210,6 +210,7 @@ def experiment_locally_guided(
     quick: bool = typer.Option(False, help="4 round and 4 profile runs instead of 25 + 20"),
     smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
     case: Optional[str] = typer.Option(None, help="only 'round' or 'profile'"),
+    friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
     as_json: bool = typer.Option(False, "--json"),
@@ -221,11 +222,15 @@ def experiment_locally_guided(
                                                         locally_guided_cases, run_campaign, smoke, summarise,
                                                         write_json)
 
+    from dataclasses import replace
+
     if strategy not in ("tilt-and-align", "locally-guided", "combined"):
         raise ConfigError("--strategy", strategy, "must be tilt-and-align, locally-guided or combined")
     if case not in (None, "round", "profile"):
         raise ConfigError("--case", case, "must be 'round' or 'profile'")
     cases = locally_guided_cases(strategy, (case,) if case else ("round", "profile"), quick=quick)
+    if friction is not None:
+        cases = [replace(c, friction=friction) for c in cases]
     if smoke_run:
         cases = smoke(cases)
     with _progress(not as_json) as prog:
