@@ -94,6 +94,10 @@ class InsertConfig:
     r_m: float = 5e-3
     f: float = 0.05
     goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
+    # ... and the estimated rotation error, and the estimate's largest position spread (1 sigma): without
+    # these a confident-looking mean of a spread-out cloud ended runs 8 mm off (measured, Pub. 5 profile grid).
+    goal_rotation_tolerance: float = np.deg2rad(1.0)  # rad
+    goal_max_spread: float = 1.0e-3  # m
     no_progress_s: float = 20.0  # s without the estimated goal distance shrinking by progress_m
     progress_m: float = 1.0e-3
     collapse_steps: int = 10  # consecutive updates no particle could explain
@@ -110,7 +114,8 @@ class InsertConfig:
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
             raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
-        for name in ("command_rate_hz", "goal_tolerance", "no_progress_s", "timeout_s", "progress_m"):
+        for name in ("command_rate_hz", "goal_tolerance", "no_progress_s", "timeout_s", "progress_m",
+                     "goal_rotation_tolerance", "goal_max_spread"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
@@ -236,6 +241,7 @@ class InsertPart(Skill):
         steps = 0
         best, t_best = np.inf, t0
         rejected = 0
+        spread = np.inf
         n_cmd = 0
         outcome, reason = None, ""
         while outcome is None:
@@ -247,6 +253,9 @@ class InsertPart(Skill):
             H_BD = self.robot_model.fk(m.q, H_AD)
             H_BT_hat = H_BC_hat @ self.H_CT
             dist = float(np.linalg.norm(H_BD[:3, 3] - H_BT_hat[:3, 3]))
+            rot = float(se3.rotation_distance(H_BD[:3, :3], H_BT_hat[:3, :3]))
+            if diag is not None:
+                spread = float(np.max(est.evaluator.state.position(diag.spread[None])))
             steps += 1
             if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
                 target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
@@ -278,8 +287,10 @@ class InsertPart(Skill):
                 best, t_best = dist, m.t
             if robot.status is not RobotStatus.OK:
                 outcome, reason = SkillOutcome.ROBOT_STOPPED, robot.status.value
-            elif mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance:
-                outcome, reason = SkillOutcome.SUCCEEDED, f"estimated goal distance {1e3 * dist:.2f} mm"
+            elif (mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance
+                  and rot < cfg.goal_rotation_tolerance and spread < cfg.goal_max_spread):
+                outcome, reason = SkillOutcome.SUCCEEDED, (f"estimated goal distance {1e3 * dist:.2f} mm, "
+                                                           f"{np.rad2deg(rot):.2f} deg, spread {1e3 * spread:.2f} mm")
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
             elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE:
@@ -306,6 +317,8 @@ class InsertPart(Skill):
             "estimate_x": x_hat.tolist(),
             "H_BC_hat": est.H_BC_hat().tolist(),
             "estimated_goal_distance_mm": 1e3 * dist,
+            "estimated_goal_rotation_deg": float(np.rad2deg(rot)),
+            "final_spread_mm": 1e3 * spread,
             "median_compute_ms": 1e3 * float(np.median(compute)),
             "max_compute_ms": 1e3 * float(np.max(compute)),
             "n_rejected_updates": est.filter.n_collapsed,
