@@ -143,3 +143,21 @@ def test_narrow_passage_offsets_lie_in_the_prior_box():
     check_offsets_in_prior(RECORDING_OFFSETS_MM, PUB2_CONFIG)
     with pytest.raises(ConfigError, match=r"offsets\[1\].*outside the prior box"):
         check_offsets_in_prior([(0.0, 0.0, 0.0), (0.0, 0.0, -4.0)], PUB2_CONFIG)
+
+
+def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
+    """Without a bound a static estimate ran away by 161 mm on the profile grid (Gaussian prior)."""
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.tactile import BoxSupport
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.kinematics import RobotModel
+
+    cfg = EstimatorConfig(n=50, init="gaussian", init_half_width=(2e-3, 2e-3, 1e-3), init_offset=(0.0, 0.0, 0.0))
+    contact = build_contact_model(parts.round_peg(), parts.round_hole(), cfg)
+    est = Estimator.create(RobotModel.iiwa14(), np.eye(4), se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06])),
+                           contact, cfg, np.random.default_rng(0))
+    box = est.filter.likelihood.factors[0]
+    assert isinstance(box, BoxSupport)
+    assert np.allclose(box.high, [8e-3, 8e-3, 4e-3]) and np.allclose(box.low, [-8e-3, -8e-3, -4e-3])
+    X = np.array([[0.0, 0.0, 0.0], [9e-3, 0.0, 0.0]])
+    assert np.array_equal(np.isfinite(box.log_likelihood(X, None)), [True, False])

@@ -55,8 +55,8 @@ class EstimatorConfig:
     init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
-    # The state is static and its prior uniform on the initial box, so the posterior is zero outside
-    # it (not in the papers, whose particles may leave the box); False reproduces the papers' filter.
+    # A static state's posterior is zero outside its prior's support: the initial box (uniform) or 4 sigma
+    # (Gaussian). Not in the papers, whose particles may leave it; False reproduces the papers' filter.
     prior_support: bool = True
 
     def __post_init__(self):
@@ -178,10 +178,14 @@ class Estimator:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")
             lik = None
-        if cfg.prior_support and cfg.init == "uniform":
-            # A static part cannot leave its prior's support (a Gaussian has none). A part moving on the
-            # table keeps its height and stays within `travel` of its prior in x and y (velocities free).
+        if cfg.prior_support:
+            # A static part cannot leave its prior's support: the box, or 4 sigma of a Gaussian (the
+            # Gaussian's mass beyond is 6e-5 per variable; without a bound a static estimate ran away by
+            # 161 mm on the profile grid). A part moving on the table keeps its height and stays within
+            # `travel` of its prior in x and y (velocities free).
             c, h = np.asarray(cfg.init_offset, dtype=float), np.asarray(cfg.init_half_width, dtype=float)
+            if cfg.init == "gaussian":
+                h = 4.0 * h
             if cfg.state == "constant-velocity":
                 h = h + np.array([cfg.travel, np.inf, cfg.travel, np.inf, 0.0, np.inf])
             lik = BoxSupport(c - h, c + h) if lik is None else ProductLikelihood((BoxSupport(c - h, c + h), lik))
