@@ -94,6 +94,21 @@ def _phi(grid, n0, n1, n2, h, g0, g1, g2):
     return ab + f0 * (cd - ab) - out, out
 
 
+@njit(inline="always", fastmath=True, cache=True)
+def _grid_map(H, origin, h):
+    """The affine map of a pose H_CD from D's coordinates to C's grid coordinates (in voxels), row by row."""
+    ih = 1.0 / h
+    return (H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih,
+            H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih,
+            H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih)
+
+
+@njit(inline="always", cache=True)
+def _grid_limits(n0, n1, n2):
+    """Strides (s0, s1) of the flattened grid and the last cell index per axis, less a rounding margin."""
+    return n1 * n2, n2, n0 - 1.0 - 1e-6, n1 - 1.0 - 1e-6, n2 - 1.0 - 1e-6
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def sdf_at_points(grid, shape, origin, spacing, points):
     """Interpolated signed distance (M,) at points (M, 3) given in the grid's frame."""
@@ -151,15 +166,9 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     the reported distance is the larger of the best value looked up and the
     best skipped bound: an upper bound on the true one, below -cull_margin.
     """
-    ih = 1.0 / h
-    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
-    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
-    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
-    s1 = n2
-    s0 = n1 * n2
-    lim0 = n0 - 1.0 - 1e-6
-    lim1 = n1 - 1.0 - 1e-6
-    lim2 = n2 - 1.0 - 1e-6
+    ih = 1.0 / h  # radii in voxels below
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
+    s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
     n_cl = cl_c.shape[0]
     best = -np.inf
     k_best = 0
@@ -408,15 +417,8 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
       (deepest points first), leaf by leaf, point by point, until the state
       is decided.
     """
-    ih = 1.0 / h
-    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
-    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
-    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
-    s1 = n2
-    s0 = n1 * n2
-    lim0 = n0 - 1.0 - 1e-6
-    lim1 = n1 - 1.0 - 1e-6
-    lim2 = n2 - 1.0 - 1e-6
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
+    s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
     n_cl = cl_r.shape[0]
 
     contact = False  # a point >= 0 was found
@@ -621,10 +623,7 @@ def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c
     bound (phi at its centre + slack + min(out, radius), as in `_query_one`) is below -band holds no point of
     the set, so skipping it changes nothing (`shell_depths` skips the same leaves).
     """
-    ih = 1.0 / h
-    a00, a01, a02, b0 = H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih
-    a10, a11, a12, b1 = H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih
-    a20, a21, a22, b2 = H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
     thr = -band
     m = 0
     for k in range(cl_c.shape[0]):
