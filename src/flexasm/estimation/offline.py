@@ -15,7 +15,8 @@ import numpy as np
 from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
-from flexasm.estimation.propagation import BridgeTest, Chain, ConstantVelocity, GaussianSampler, PureDiffusion
+from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ForceProjection, GaussianSampler,
+                                           PureDiffusion)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import BoxSupport, ContactEvaluator, ProductLikelihood, TactileLikelihood
 from flexasm.geometry.parts import Part, get_part
@@ -38,6 +39,12 @@ class EstimatorConfig:
     l_max: int = 5
     sigma_tau: float = 5.0  # Nm
     sigma_d: float = 0.1e-3  # m
+    # Coulomb coefficient of the part pair in the likelihood (`TactileLikelihood.mu`); 0: the papers'
+    # frictionless model.
+    mu: float = 0.0
+    # Project particles in contact onto the penetration that carries the measured force
+    # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
+    force_projection: bool = False
     d_t: float = 2.0e-3  # m
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
@@ -68,6 +75,8 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        if not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         if self.init not in ("uniform", "gaussian"):
@@ -167,13 +176,15 @@ class Estimator:
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
         else:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
+        if cfg.force_projection:
+            prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0])), prop))
         if cfg.init == "gaussian":
             X0 = gaussian(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         else:
             X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")

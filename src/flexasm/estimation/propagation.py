@@ -137,3 +137,43 @@ class Chain:
         for stage in self.stages:
             X = stage.propagate(X, measurement, rng)
         return X
+
+
+@dataclass
+class ForceProjection:
+    """Move each particle in contact along its contact normal to the penetration that carries the measured force.
+
+    Not in the dissertation. With a stiff virtual contact (k_C = 400 kN/m) the hypotheses that explain
+    the measured torques lie in a shell ~0.03 mm thick around the contact surface (a torque error of
+    sigma_tau at a 0.5 m lever is 10 N, 0.025 mm of penetration), thinner than the diffusion step
+    (0.1 mm): most diffused particles fall off it, ESS drops to ~50 of 320 and the cloud keeps one mode
+    (measured on the profile fixture). The force on D is observable directly, `f = (J_D^T)^+ tau_ext`;
+    a particle whose virtual contact pushes along the unit direction u (in D) at penetration d is moved
+    by (d* - d) along u, seen in Cbar, with d* = max(0, u . f) / k_C: one Newton step onto the shell
+    (exact for a flat face). Free particles and steps above `max_step` are left alone / clipped.
+    Positions only; the state's position variables are `position_index` (rotations unchanged).
+    """
+
+    evaluator: object  # ContactEvaluator
+    inner: object  # the propagation whose output is projected
+    stiffness: float  # N/m, k_C of the contact model
+    max_step: float = 0.5e-3  # m
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        out = self.inner.propagate(X, measurement, rng)
+        ev, q = self.evaluator, measurement.q
+        J = ev.body_jacobian(q)  # (6, n): twist of D in D
+        f_meas = np.linalg.lstsq(J.T, np.asarray(measurement.tau_ext, dtype=float), rcond=None)[0][:3]
+        res = ev.query(out, q)
+        f = res.wrench_D[:, :3]
+        fn = np.linalg.norm(f, axis=1)
+        idx = np.flatnonzero(fn > 0)
+        if idx.size == 0:
+            return out
+        u_D = f[idx] / fn[idx, None]
+        d_star = np.maximum(u_D @ f_meas, 0.0) / self.stiffness
+        step = np.clip(d_star - res.distance[idx], -self.max_step, self.max_step)
+        u_Cbar = u_D @ ev.H_CbarD(q)[:3, :3].T  # moving C along +u presses it into D
+        pos = list(getattr(ev.state, "position_index", (0, 1, 2)))
+        out[np.ix_(idx, pos)] += step[:, None] * u_Cbar
+        return out

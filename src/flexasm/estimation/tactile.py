@@ -40,6 +40,11 @@ class ContactEvaluator:
             self._H_CbarD = self.H_CbarB @ self.robot.fk(q, self.H_AD)
             self._J_D = self.robot.body_jacobian(q, self.H_AD)  # (6, n), twist of D in D
 
+    def H_CbarD(self, q: np.ndarray) -> np.ndarray:
+        """The measured pose of D in the nominal frame Cbar (the same for every particle)."""
+        self._update(q)
+        return self._H_CbarD
+
     def H_CD(self, X: np.ndarray, q: np.ndarray) -> np.ndarray:
         self._update(q)
         return self.state.H_CCbar(X) @ self._H_CbarD
@@ -58,29 +63,92 @@ class ContactEvaluator:
         return self._J_D
 
 
+def tangent_basis(u: np.ndarray) -> np.ndarray:
+    """(N, 3, 2): two orthonormal vectors perpendicular to each unit vector u (N, 3)."""
+    helper = np.where(np.abs(u[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return np.stack([e1, np.cross(u, e1)], axis=2)
+
+
+def cone_fit(r: np.ndarray, A: np.ndarray, rho: np.ndarray, iterations: int = 12) -> np.ndarray:
+    """min over t of |r - A t| subject to |t| <= rho, for a batch: the residual r - A t* (N, n).
+
+    r (N, n), A (N, n, 2), rho (N,) >= 0. A 2-D trust-region problem: t(lam) = (A^T A + lam I)^-1 A^T r
+    with lam = 0 when the free minimiser lies in the disc, else lam > 0 from Newton's iteration on
+    1/rho - 1/|t(lam)| (More and Sorensen 1983), which converges monotonically from lam = 0.
+    """
+    M = np.einsum("nia,nib->nab", A, A)
+    b = np.einsum("nia,ni->na", A, r)
+    e, V = np.linalg.eigh(M)
+    e = np.maximum(e, 1e-12 * np.maximum(e[:, 1:], 1e-300))  # a direction J cannot see costs nothing
+    c = np.einsum("nab,na->nb", V, b)
+    lam = np.zeros(len(r))
+    for _ in range(iterations):
+        p2 = np.sum(c**2 / (e + lam[:, None]) ** 2, axis=1)
+        q2 = np.sum(c**2 / (e + lam[:, None]) ** 3, axis=1)
+        p = np.sqrt(p2)
+        out = p > rho * (1.0 + 1e-9)
+        if not out.any():
+            break
+        step = np.where(out, (p / np.maximum(rho, 1e-300) - 1.0) * p2 / np.maximum(q2, 1e-300), 0.0)
+        lam = lam + step
+    t = np.einsum("nab,nb->na", V, c / (e + lam[:, None]))
+    scale = np.minimum(1.0, rho / np.maximum(np.linalg.norm(t, axis=1), 1e-300))  # exact on the disc
+    t = t * scale[:, None]
+    return r - np.einsum("nia,na->ni", A, t)
+
+
 @dataclass
 class TactileLikelihood:
     """log s_d + log s_F: joint-torque residual (Gaussian, Sigma_tau) times the distance term.
 
     tau~ = J_D(q)^T w~_D: the virtual contact wrench on D mapped into joint space
     (eq. 3.52, linear-first wrenches so no interchange operator is needed).
+
+    mu > 0 adds Coulomb friction, which the dissertation's model lacks: a force t tangential to the
+    virtual contact force f, acting at the same point Q, with |t| <= mu |f|, chosen to explain the
+    measured torques best (the friction force of a sticking or slowly sliding contact is unknown within
+    its cone). Without it a hypothesis must explain a peg's friction against a face it slides over by a
+    wall in front of the peg, and one that moves with the peg does so at every step (measured: the
+    moving-hole estimate ran away by 110-230 mm).
     """
 
     evaluator: ContactEvaluator
     sigma_tau: float = 5.0  # Nm, Publication 2 Sec. IV-C
     sigma_d: float = 0.1e-3  # m, Publication 2 Sec. IV-C
+    mu: float = 0.0  # Coulomb coefficient of the pair; 0: the dissertation's frictionless model
 
     def __post_init__(self):
         if not self.sigma_tau > 0:
             raise ConfigError("sigma_tau", self.sigma_tau, "must be > 0")
         if not self.sigma_d > 0:
             raise ConfigError("sigma_d", self.sigma_d, "must be > 0")
+        if not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ConfigError("mu", self.mu, "must be a finite number >= 0")
+
+    def residual(self, X: np.ndarray, measurement: Measurement):
+        """(tau_ext - tau~ [- the best friction torques]) in Nm (N, n), and the contact result."""
+        ev = self.evaluator
+        res = ev.query(X, measurement.q)
+        J = ev.body_jacobian(measurement.q)
+        r = measurement.tau_ext - res.wrench_D @ J  # (N, n)
+        if self.mu > 0:
+            f = res.wrench_D[:, :3]
+            fn = np.linalg.norm(f, axis=1)
+            touching = fn > 0
+            if touching.any():
+                P = tangent_basis(f[touching] / fn[touching, None])  # (K, 3, 2)
+                G = np.concatenate([P, np.cross(res.deepest_point[touching][:, :, None], P, axis=1)], axis=1)
+                A = np.einsum("kn,Kkj->Knj", J, G)  # joint torques of a unit tangential force at Q
+                r = r.copy()
+                r[touching] = cone_fit(r[touching], A, self.mu * fn[touching])
+        return r, res
 
     def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
         ev = self.evaluator
-        res = ev.query(X, measurement.q)
-        tau_virtual = res.wrench_D @ ev.body_jacobian(measurement.q)  # (N, n)
-        r = (measurement.tau_ext - tau_virtual) / self.sigma_tau
+        r, res = self.residual(X, measurement)
+        r = r / self.sigma_tau
         ll = -0.5 * np.einsum("ij,ij->i", r, r)
         d_t = ev.contact.d_t
         over = np.maximum(res.distance - d_t, 0.0)  # only invalid samples are punished (eq. 3.54)

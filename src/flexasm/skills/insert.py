@@ -76,8 +76,11 @@ class Uncertainty:
                        init_half_width=tuple(self.position))
 
 
-# Publication 5: N = 320 samples, the bridge test, the rest as Publication 2.
-PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320)
+# Publication 5: N = 320 samples, the bridge test, the rest as Publication 2; and Coulomb friction in
+# the likelihood with the parts' coefficient (0.3, aluminium on aluminium), which the papers lack: it
+# halves the torque residual at the true pose of the profile in its fixture (median 5.9 -> 2.8 Nm) and
+# cuts it from 6.5 to 0.6 Nm for a peg dragged over a face (tests/test_contact_force.py).
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3)
 
 
 @dataclass(frozen=True)
