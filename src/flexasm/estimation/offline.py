@@ -42,6 +42,7 @@ class EstimatorConfig:
     # Coulomb coefficient of the part pair in the likelihood (`TactileLikelihood.mu`); 0: the papers'
     # frictionless model.
     mu: float = 0.0
+    sigma_f: float | None = None  # N, `TactileLikelihood.sigma_f`; None: the papers' force k_C d
     # Project particles in contact onto the penetration that carries the measured force
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
@@ -77,6 +78,8 @@ class EstimatorConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
+        if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
+            raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         if self.init not in ("uniform", "gaussian"):
@@ -184,7 +187,7 @@ class Estimator:
             X0 = gaussian(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
         else:
             X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")

@@ -78,25 +78,29 @@ def cone_fit(r: np.ndarray, A: np.ndarray, rho: np.ndarray, iterations: int = 12
     with lam = 0 when the free minimiser lies in the disc, else lam > 0 from Newton's iteration on
     1/rho - 1/|t(lam)| (More and Sorensen 1983), which converges monotonically from lam = 0.
     """
+    out = np.array(r, dtype=float, copy=True)
     M = np.einsum("nia,nib->nab", A, A)
-    b = np.einsum("nia,ni->na", A, r)
     e, V = np.linalg.eigh(M)
-    e = np.maximum(e, 1e-12 * np.maximum(e[:, 1:], 1e-300))  # a direction J cannot see costs nothing
+    act = np.flatnonzero((rho > 0) & (e[:, 1] > 0))  # no cone, or a force the joints cannot feel: t = 0
+    if act.size == 0:
+        return out
+    r, A, rho, e, V = r[act], A[act], rho[act], e[act], V[act]
+    b = np.einsum("nia,ni->na", A, r)
+    e = np.maximum(e, 1e-9 * e[:, 1:])  # a direction J hardly sees: its friction costs (almost) nothing
     c = np.einsum("nab,na->nb", V, b)
     lam = np.zeros(len(r))
     for _ in range(iterations):
         p2 = np.sum(c**2 / (e + lam[:, None]) ** 2, axis=1)
         q2 = np.sum(c**2 / (e + lam[:, None]) ** 3, axis=1)
         p = np.sqrt(p2)
-        out = p > rho * (1.0 + 1e-9)
-        if not out.any():
+        outside = p > rho * (1.0 + 1e-9)
+        if not outside.any():
             break
-        step = np.where(out, (p / np.maximum(rho, 1e-300) - 1.0) * p2 / np.maximum(q2, 1e-300), 0.0)
-        lam = lam + step
+        lam = lam + np.where(outside, (p / rho - 1.0) * p2 / q2, 0.0)
     t = np.einsum("nab,nb->na", V, c / (e + lam[:, None]))
-    scale = np.minimum(1.0, rho / np.maximum(np.linalg.norm(t, axis=1), 1e-300))  # exact on the disc
-    t = t * scale[:, None]
-    return r - np.einsum("nia,na->ni", A, t)
+    t = t * np.minimum(1.0, rho / np.maximum(np.linalg.norm(t, axis=1), 1e-300))[:, None]  # exact on the disc
+    out[act] = r - np.einsum("nia,na->ni", A, t)
+    return out
 
 
 @dataclass
@@ -118,6 +122,10 @@ class TactileLikelihood:
     sigma_tau: float = 5.0  # Nm, Publication 2 Sec. IV-C
     sigma_d: float = 0.1e-3  # m, Publication 2 Sec. IV-C
     mu: float = 0.0  # Coulomb coefficient of the pair; 0: the dissertation's frictionless model
+    # N; None: the contact force is k_C d exactly (the dissertation). A number: the magnitude is fitted to
+    # the torques with a Gaussian prior N(k_C d, sigma_f^2), so the hypotheses that explain the torques are
+    # not confined to a shell sigma_tau / (lever k_C) ~ 0.03 mm thick around the contact surface.
+    sigma_f: float | None = None
 
     def __post_init__(self):
         if not self.sigma_tau > 0:
@@ -126,30 +134,50 @@ class TactileLikelihood:
             raise ConfigError("sigma_d", self.sigma_d, "must be > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ConfigError("mu", self.mu, "must be a finite number >= 0")
+        if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
+            raise ConfigError("sigma_f", self.sigma_f, "must be None or a finite force > 0 in N")
 
     def residual(self, X: np.ndarray, measurement: Measurement):
         """(tau_ext - tau~ [- the best friction torques]) in Nm (N, n), and the contact result."""
+        r, res, _ = self._fit(X, measurement)
+        return r, res
+
+    def _fit(self, X: np.ndarray, measurement: Measurement):
+        """The torque residual, the contact result and the force-magnitude penalty ((f - k d) / sigma_f)^2."""
         ev = self.evaluator
         res = ev.query(X, measurement.q)
         J = ev.body_jacobian(measurement.q)
-        r = measurement.tau_ext - res.wrench_D @ J  # (N, n)
+        tau = np.asarray(measurement.tau_ext, dtype=float)
+        r = tau - res.wrench_D @ J  # (N, n)
+        penalty = np.zeros(len(X))
+        f = res.wrench_D[:, :3]
+        fn = np.linalg.norm(f, axis=1)
+        touching = np.flatnonzero(fn > 0)
+        if touching.size == 0 or (self.mu == 0 and self.sigma_f is None):
+            return r, res, penalty
+        r = r.copy()
+        a = (res.wrench_D[touching] / fn[touching, None]) @ J  # joint torques per newton of contact force
+        mag = fn[touching]
+        if self.sigma_f is not None:
+            # The force magnitude free around k_C d: the MAP magnitude of a Gaussian prior N(k_C d, sigma_f^2)
+            # under the Gaussian torque residual (closed form), at least 0.
+            wt, wf = 1.0 / self.sigma_tau**2, 1.0 / self.sigma_f**2
+            mag = np.maximum((wt * np.einsum("ij,j->i", a, tau) + wf * fn[touching]) /
+                             (wt * np.einsum("ij,ij->i", a, a) + wf), 0.0)
+            penalty[touching] = ((mag - fn[touching]) / self.sigma_f) ** 2
+            r[touching] = tau - mag[:, None] * a
         if self.mu > 0:
-            f = res.wrench_D[:, :3]
-            fn = np.linalg.norm(f, axis=1)
-            touching = fn > 0
-            if touching.any():
-                P = tangent_basis(f[touching] / fn[touching, None])  # (K, 3, 2)
-                G = np.concatenate([P, np.cross(res.deepest_point[touching][:, :, None], P, axis=1)], axis=1)
-                A = np.einsum("kn,Kkj->Knj", J, G)  # joint torques of a unit tangential force at Q
-                r = r.copy()
-                r[touching] = cone_fit(r[touching], A, self.mu * fn[touching])
-        return r, res
+            P = tangent_basis(f[touching] / fn[touching, None])  # (K, 3, 2)
+            G = np.concatenate([P, np.cross(res.deepest_point[touching][:, :, None], P, axis=1)], axis=1)
+            A = np.einsum("kn,Kkj->Knj", J, G)  # joint torques of a unit tangential force at Q
+            r[touching] = cone_fit(r[touching], A, self.mu * mag)
+        return r, res, penalty
 
     def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
         ev = self.evaluator
-        r, res = self.residual(X, measurement)
+        r, res, penalty = self._fit(X, measurement)
         r = r / self.sigma_tau
-        ll = -0.5 * np.einsum("ij,ij->i", r, r)
+        ll = -0.5 * (np.einsum("ij,ij->i", r, r) + penalty)
         d_t = ev.contact.d_t
         over = np.maximum(res.distance - d_t, 0.0)  # only invalid samples are punished (eq. 3.54)
         return ll - 0.5 * (over / self.sigma_d) ** 2
