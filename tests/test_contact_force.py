@@ -105,3 +105,22 @@ def test_force_projection_puts_particles_on_the_penetration_of_the_measured_forc
     lik = TactileLikelihood(ev, mu=0.3)
     assert np.median(np.linalg.norm(lik.residual(X[touching], m)[0], axis=1)) > 2.0 * np.median(
         np.linalg.norm(lik.residual(proj.propagate(X, m, rng)[touching], m)[0], axis=1))
+
+
+def test_a_free_force_magnitude_explains_the_torques_at_every_depth_in_contact():
+    inst, robot, sliding = _drag_over_the_rim()
+    contact = build_contact_model(inst.workcell.held, inst.workcell.env, EstimatorConfig())
+    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+    m, _ = sliding[len(sliding) // 2]
+    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(0.0, 0.4e-3, 41)], axis=1)  # 0 .. 160 N virtual
+    touching = ev.query(X, m.q).state != 0
+    assert touching.sum() > 30
+    fixed = np.linalg.norm(TactileLikelihood(ev, mu=0.3).residual(X, m)[0], axis=1)[touching]
+    free = np.linalg.norm(TactileLikelihood(ev, mu=0.3, sigma_f=1e6).residual(X, m)[0], axis=1)[touching]
+    # k_C d fixed: only a shell of depths carries the measured force; free: every depth does, as well as
+    # the best depth of the fixed model (the magnitude was its only error there).
+    assert fixed.max() > 10.0 * fixed.min()
+    assert free.max() < fixed.min() + 0.3
+    # sigma_f -> 0 is the fixed model.
+    ll_fixed = TactileLikelihood(ev, mu=0.3).log_likelihood(X, m)
+    assert np.allclose(TactileLikelihood(ev, mu=0.3, sigma_f=1e-6).log_likelihood(X, m), ll_fixed, rtol=1e-4, atol=1e-3)

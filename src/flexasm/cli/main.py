@@ -343,6 +343,7 @@ def experiment_sliding_workpiece(
     quick: bool = typer.Option(False, help="N=100, all three propagations, round and square peg, motions t and r, 1 run"),
     smoke: bool = typer.Option(False, hidden=True, help="a short version for the test suite"),
     mu: float = typer.Option(0.0, min=0.0, help="Coulomb friction in the likelihood (0: the paper's frictionless model)"),
+    sigma_f: Optional[float] = typer.Option(None, min=0.0, help="N: fit the contact force around k_C d (default: k_C d)"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """Publication 3 Sec. IV: tracking a hole pushed over the table (velocity-, constraint-based, diffusion)."""
@@ -358,7 +359,7 @@ def experiment_sliding_workpiece(
     out.mkdir(parents=True, exist_ok=True)
     with _progress(not as_json) as prog:
         prog.add_task("sliding-workpiece", total=None, t=0.0)
-        result = run_experiment(out, log=(lambda s: err.print(s)) if not as_json else None, mu=mu, **grid)
+        result = run_experiment(out, log=(lambda s: err.print(s)) if not as_json else None, mu=mu, sigma_f=sigma_f, **grid)
     write_json(result, out / "result.json")
     if as_json:
         print(json.dumps({k: v for k, v in result.items() if k != "runs"}))

@@ -107,10 +107,12 @@ class Case:
     lost: bool
 
 
-def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0) -> tuple[float, float, bool]:
+def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0,
+             sigma_f: float | None = None) -> tuple[float, float, bool]:
     """Mean position / rotation error of the estimated hole pose over the motion phase (ground truth only here).
 
     mu: Coulomb friction in the likelihood (`TactileLikelihood.mu`); 0 is Publication 3's frictionless model.
+    sigma_f: the contact force's magnitude fitted around k_C d (`TactileLikelihood.sigma_f`); None: k_C d.
     """
     rec = Recording.load(path)
     meta = rec.meta
@@ -132,7 +134,7 @@ def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0) -
         prop = PureDiffusion(np.r_[np.full(3, 1e-3), np.full(3, np.deg2rad(1.0))])  # the paper's baseline, 1 mm
     rng = np.random.default_rng(seed)
     X0 = uniform_box(n, np.zeros(6), np.r_[2e-3, 2e-3, 20e-3, np.full(3, np.deg2rad(1.0))], rng)
-    pf = ParticleFilter(X0, prop, TactileLikelihood(ev, 5.0, 0.1e-3, mu), rng)
+    pf = ParticleFilter(X0, prop, TactileLikelihood(ev, 5.0, 0.1e-3, mu, sigma_f), rng)
     gt_t = rec.ground_truth["t"]
     t0 = float(gt_t[np.argmax(rec.ground_truth["phase"] >= 2)])  # evaluation protocol: the motion phase
     ms = rec.measurements
@@ -156,7 +158,7 @@ def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0) -
 
 def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"), propagations=PROPAGATIONS,
                    n_values=(10, 32, 100, 316, 1000, 3162), repetitions: int = 10, log=None,
-                   mu: float = 0.0) -> dict:
+                   mu: float = 0.0, sigma_f: float | None = None) -> dict:
     out = Path(out)
     cases = []
     t_start = time.perf_counter()
@@ -170,7 +172,7 @@ def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"),
             for prop in propagations:
                 for n in n_values:
                     for rep in range(repetitions):
-                        ep, er, lost = evaluate(path, prop, n, seed=rep, mu=mu)
+                        ep, er, lost = evaluate(path, prop, n, seed=rep, mu=mu, sigma_f=sigma_f)
                         cases.append(Case(peg, motion, prop, n, rep, ep, er, lost))
     summary = {}
     for c in cases:
@@ -180,5 +182,5 @@ def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"),
              "mean_position_error_mm": float(np.mean([c.mean_position_error_mm for c in v])),
              "mean_rotation_error_deg": float(np.mean([c.mean_rotation_error_deg for c in v])),
              "lost": bool(np.mean([c.lost for c in v]) > 0.5)} for k, v in summary.items()]
-    return {"simulated": True, "mu": mu, "cases": rows, "runs": [asdict(c) for c in cases], "paper": PAPER,
+    return {"simulated": True, "mu": mu, "sigma_f": sigma_f, "cases": rows, "runs": [asdict(c) for c in cases], "paper": PAPER,
             "wall_s": time.perf_counter() - t_start}
