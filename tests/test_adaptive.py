@@ -110,3 +110,20 @@ def test_locally_guided_without_neighbours_falls_back_to_the_estimate():
 def test_generator_refuses_impossible_parameters(kw):
     with pytest.raises(ConfigError):
         LocallyGuidedGenerator(**kw)
+
+
+def test_tilt_and_align_roll_tilts_about_x_until_the_part_is_aligned():
+    from flexasm.motion.path import T_BAR_PUB4, tilt_and_align_path
+
+    plain, rolled = tilt_and_align_path(0.1, twist=False), tilt_and_align_path(0.1, twist=False, roll_deg=4.0)
+    for k in range(len(T_BAR_PUB4)):
+        R_rel = plain.H_CD[k][:3, :3].T @ rolled.H_CD[k][:3, :3]
+        angle = np.rad2deg(se3.rotation_distance(plain.H_CD[k][:3, :3], rolled.H_CD[k][:3, :3]))
+        assert np.allclose(plain.H_CD[k][:3, 3], rolled.H_CD[k][:3, 3])
+        if k < 3:  # gamma of ZYX Euler angles: the last rotation, about the part's own x axis
+            assert angle == pytest.approx(4.0, abs=1e-6)
+            assert np.allclose(R_rel @ [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], atol=1e-9)
+        else:
+            assert angle < 1e-9
+    with pytest.raises(ConfigError, match="roll_deg"):
+        tilt_and_align_path(0.1, roll_deg=45.0)

@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 
+from flexasm.errors import ConfigError
 from flexasm.estimation.camera import PinholeCamera, init_along_ray
 from flexasm.geometry import se3
 
@@ -103,3 +104,31 @@ def test_constant_velocity_filter_with_vision_follows_a_carried_hole():
     err = np.linalg.norm(x[[0, 2]] - (x_true + v * t)[:2])  # across the ray (z is the depth ambiguity)
     assert err < 1.5e-3, (x, x_true + v * t)
     assert x[3] > 0.0  # it has picked up the direction of the motion
+
+
+def test_an_image_without_a_detection_is_negative_information():
+    """A frame in which nothing was found lowers the particles whose hole would have been seen (far from
+    the held part), not those the held part may hide, and not at all without a frame or with p_miss None."""
+    from flexasm.estimation.camera import VisualLikelihood
+    from flexasm.estimation.state_space import PositionState
+    from flexasm.estimation.tactile import ContactEvaluator
+    from flexasm.robot.interface import Measurement
+    from flexasm.robot.kinematics import RobotModel
+
+    robot = RobotModel.iiwa14()
+    H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
+    q = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 1.2, 0.0])
+    H_BD = robot.fk(q, H_AD)
+    H_BCbar = se3.make_pose(np.eye(3), H_BD[:3, 3] - np.array([0.0, 0.0, 0.01]))  # hole right below the peg
+    cam = PinholeCamera.from_fovy(_camera_pose(H_BCbar[:3, 3] + np.array([0.0, 0.0, 1.5])), 25.0, 1620, 1220)
+    ev = ContactEvaluator(robot, H_AD, H_BCbar, PositionState(), contact=None)
+    X = np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [5.0, 0.0, 0.0]])  # under the peg, 150 mm off, out of view
+    miss = Measurement(0.0, q, np.zeros(7), np.zeros(7), (), frame_t=0.0)
+    vis = VisualLikelihood(cam, ev, p_miss=0.1)
+    ll = vis.log_likelihood(X, miss)
+    assert ll[0] == 0.0 and ll[2] == 0.0  # hidden by the held part / outside the image: no information
+    assert ll[1] == pytest.approx(np.log(0.1))  # would have been seen
+    assert np.all(vis.log_likelihood(X, Measurement(0.0, q, np.zeros(7), np.zeros(7), ())) == 0.0)  # no image
+    assert np.all(VisualLikelihood(cam, ev).log_likelihood(X, miss) == 0.0)  # the paper's rule
+    with pytest.raises(ConfigError, match="p_miss"):
+        VisualLikelihood(cam, ev, p_miss=0.0)

@@ -119,6 +119,9 @@ def test_detections_reach_the_measurements_at_18_hz():
     print(f"{sensor.mode}: {len(dets)} detections in 1 s over {len(ms) - 1} samples")
     assert len(dets) == 18  # Pub. 4 Sec. 6.1: 18 Hz
     assert all(d.t == m.t for m in ms for d in m.detections)
+    # Every image is announced, found or not (negative information): here all 18 show the hole.
+    frames = [m for m in ms if m.t < 1.0 - 1e-9 and m.frame_t is not None]
+    assert len(frames) == 18 and all(m.detections and m.frame_t == m.t for m in frames)
     uv = _true_uv(sensor, wc)
     assert all(np.hypot(d.u - uv[0], d.v - uv[1]) < 5.0 for d in dets)  # the arm holds still, aside
 

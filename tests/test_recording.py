@@ -80,6 +80,7 @@ def synthetic_measurements(rng: np.random.Generator, k: int = K, n: int = N) -> 
                 dq=rng.normal(size=n),
                 tau_ext=rng.normal(scale=5.0, size=n),
                 detections=dets,
+                frame_t=float(t[i] - 0.005) if dets or i % 2 == 0 else None,  # images with and without a blob
             )
         )
     return out
@@ -103,6 +104,8 @@ def assert_same_measurement(a: Measurement, b: Measurement):
     assert abs(a.t - b.t) <= 1e-12
     for x, y in ((a.q, b.q), (a.dq, b.dq), (a.tau_ext, b.tau_ext)):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    assert (a.frame_t is None) == (b.frame_t is None)
+    assert a.frame_t is None or abs(a.frame_t - b.frame_t) <= 1e-12
     assert len(a.detections) == len(b.detections)
     for da, db in zip(a.detections, b.detections):
         assert abs(da.t - db.t) <= 1e-12 and abs(da.u - db.u) <= 1e-12 and abs(da.v - db.v) <= 1e-12
@@ -136,6 +139,7 @@ def test_measurements_round_trip(recorded):
     np.testing.assert_allclose(rec.t, [m.t for m in ms], rtol=0, atol=1e-12)
     np.testing.assert_allclose(rec.tau_ext, np.stack([m.tau_ext for m in ms]), rtol=0, atol=1e-12)
     assert int(rec.det_present.sum()) == K // 5
+    assert int(np.isfinite(rec.frame_t).sum()) == K // 2 + K // 10  # misses are kept: frames without a blob
     assert rec.measurements[-1].t == rec.t[-1]
     assert not rec.q.flags.writeable
 
@@ -641,3 +645,13 @@ def test_rosbag_import_finite_differences_and_errors(tmp_path, rng):
     with pytest.raises(ConfigError, match="effort_is"):
         import_rosbag(bag, tmp_path / "r3", make_meta(), topic="/lbr/joint_states", effort_is="measured")
     assert not (tmp_path / "r3").exists()
+
+
+def test_recording_without_frame_column_has_images_only_where_there_are_detections(recorded):
+    d, ms = recorded
+    path = d / "measurements.parquet"
+    table = pq.read_table(path)
+    pq.write_table(table.drop(["frame_t"]), path)
+    rec = Recording.load(d)
+    assert np.array_equal(np.isfinite(rec.frame_t), rec.det_present)
+    assert all((m.frame_t is not None) == bool(m.detections) for m in rec.measurements)

@@ -54,7 +54,7 @@ def test_measurements_at_the_configured_rate_and_without_ground_truth():
     ms = [robot.measure() for _ in range(34)]
     dt = np.diff([m.t for m in ms])
     assert np.allclose(dt, 1 / 33, atol=1.1e-3)
-    assert set(vars(ms[0])) == {"t", "q", "dq", "tau_ext", "detections"}
+    assert set(vars(ms[0])) == {"t", "q", "dq", "tau_ext", "detections", "frame_t"}  # frame_t: a time, no pose
     # Noise is on: the free-space tau_ext is pure sensor noise of sigma 0.5 Nm.
     tau = np.array([m.tau_ext for m in ms])
     assert 0.3 < tau.std() < 0.7

@@ -67,33 +67,57 @@ class VisualLikelihood:
 
     A particle whose projection lies within `occlusion_px` of the projection of
     the held part's frame D is taken as occluded by the arm: likelihood 1, so
-    vision cannot lower its weight. Without a detection every particle gets 1.
+    vision cannot lower its weight. Without a detection every particle gets 1 (the paper).
+
+    Negative information (flexasm's addition, `p_miss` not None): an image in which
+    the detector found nothing (`Measurement.frame_t` set, no detection) says that
+    the hole is not where it would have been seen. A particle whose hole centre
+    projects into the image farther than `miss_px` from D's projection (nearer,
+    the held part and the arm may hide it) gets likelihood `p_miss`, the
+    detector's rate of missing a visible hole. Without it nothing but the contacts
+    holds a moving-part estimate while the peg hides the hole (measured: runaways
+    of 100-230 mm in the moving-hole experiment).
     """
 
     camera: PinholeCamera
     evaluator: object  # ContactEvaluator: the state space, H_BCbar and the robot's kinematics
     sigma_px: float = 10.0  # Publication 4 Table 1
     occlusion_px: float = 100.0  # Publication 4 Sec. 6.2
+    p_miss: float | None = None  # None: no information from an image without a detection (the paper)
+    miss_px: float = 200.0  # px, twice the occlusion radius
 
     def __post_init__(self):
         if not self.sigma_px > 0 or not self.occlusion_px >= 0:
             raise ConfigError("sigma_px", self.sigma_px, "must be > 0 (and occlusion_px >= 0)")
+        if self.p_miss is not None and not 0.0 < self.p_miss <= 1.0:
+            raise ConfigError("p_miss", self.p_miss, "must be None or a probability in (0, 1]")
+        if not (np.isfinite(self.miss_px) and self.miss_px >= 0):
+            raise ConfigError("miss_px", self.miss_px, "must be a finite distance >= 0 in pixels")
 
     def hole_centres_B(self, X: np.ndarray) -> np.ndarray:
         ev = self.evaluator
         H_BCbar = np.linalg.inv(ev.H_CbarB)
         return (H_BCbar @ ev.state.H_CbarC(X))[:, :3, 3]
 
+    def _uv(self, X: np.ndarray, measurement: Measurement) -> tuple[np.ndarray, np.ndarray]:
+        """Projections of the particles' hole centres (N, 2) and their distance to D's projection (N,)."""
+        ev = self.evaluator
+        uv = self.camera.project(self.hole_centres_B(X))
+        uv_D = self.camera.project(ev.robot.fk(measurement.q, ev.H_AD)[None, :3, 3])[0]
+        return uv, np.linalg.norm(uv - uv_D, axis=1)
+
     def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
         if not measurement.detections:
-            return np.zeros(len(X))
+            if self.p_miss is None or measurement.frame_t is None:
+                return np.zeros(len(X))
+            uv, to_D = self._uv(X, measurement)
+            seen = np.all(np.isfinite(uv), axis=1) & self.camera.in_view(uv) & (to_D > self.miss_px)
+            return np.where(seen, np.log(self.p_miss), 0.0)
         det = measurement.detections[-1]
-        uv = self.camera.project(self.hole_centres_B(X))
+        uv, to_D = self._uv(X, measurement)
         r = (uv - np.array([det.u, det.v])) / self.sigma_px
         ll = -0.5 * np.einsum("ij,ij->i", r, r)
-        ev = self.evaluator
-        uv_D = self.camera.project(ev.robot.fk(measurement.q, ev.H_AD)[None, :3, 3])[0]
-        occluded = np.linalg.norm(uv - uv_D, axis=1) < self.occlusion_px
+        occluded = to_D < self.occlusion_px
         return np.where(occluded | ~np.isfinite(ll), 0.0, ll)
 
 

@@ -53,6 +53,10 @@ class EstimatorConfig:
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
     occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2
+    # Negative visual information (`VisualLikelihood.p_miss`): None, the paper's rule (an image without a
+    # detection tells nothing).
+    p_miss: float | None = None
+    miss_px: float = 200.0  # px
     # N/m, k_C of the virtual contact. Publication 2 gives none; Publication 4's 25 kN/m needs 1.2 mm of
     # virtual penetration to explain the 30 N of the final push, a bias of the estimate along z
     # (measured: 1.4-1.6 mm; 0.3 mm at 100 kN/m, 0.06 mm at 400 kN/m).
@@ -206,7 +210,7 @@ class Estimator:
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
             from flexasm.estimation.camera import VisualLikelihood
 
-            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px)
+            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.miss_px)
             lik = vis if lik is None else ProductLikelihood((lik, vis))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
         return cls(pf, ev, cfg)

@@ -26,18 +26,28 @@ T_BAR_PUB4 = np.array([
 T_BAR_DEPTH_PUB4 = 60.0  # mm, hole depth the path was written for (last point 10 mm below the bottom)
 
 
-def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = True) -> "ObjectCentricPath":
+def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = True,
+                        roll_deg: float = 0.0) -> "ObjectCentricPath":
     """T-bar of Publication 4 for a hole of the given depth (m).
 
     The last point lies `overshoot` below the bottom, so the impedance controller
     presses the part onto it (Pub. 4: 10 mm below a 60 mm deep hole).
     `twist=False` drops the +-3 deg turns about the hole axis (for parts guided
     by ridges, where a turn would jam).
+    `roll_deg` tilts the part about x (gamma) as well while it approaches and
+    meets the entrance (the first three points); it is upright again from the
+    fourth. flexasm's addition: T-bar tilts about y only, so a part that is
+    mirror-symmetric in y (the profile, whose slot lips land on the fixture's
+    ridges at +y or -y alike) gives contacts that cannot tell the two sides
+    apart; a roll puts one side lower.
     """
+    if not np.isfinite(roll_deg) or abs(roll_deg) > 20.0:
+        raise ConfigError("roll_deg", roll_deg, "must be a finite angle within +-20 deg")
     pts = T_BAR_PUB4.copy()
     pts[-1, 2] = -(depth + overshoot) * 1e3
     if not twist:
         pts[:, 3] = 0.0
+    pts[:3, 5] = roll_deg
     return ObjectCentricPath.from_mm_deg(pts)
 
 

@@ -44,6 +44,10 @@ class Measurement:
     dq: np.ndarray  # (n,) rad/s
     tau_ext: np.ndarray  # (n,) Nm
     detections: tuple[CameraDetection, ...] = ()
+    # s: time of the camera image evaluated with this sample, whether or not anything was found in it;
+    # None: no image. An image with no detection is information too (the hole is not where it would
+    # have been seen).
+    frame_t: float | None = None
 
     @property
     def n_joints(self) -> int:

@@ -628,7 +628,10 @@ class RecordingWriter:
                 raise RecordingError(self.directory, f"measurement at t={t!r}: camera detection has non-finite t/u/v")
         else:
             det = (math.nan, math.nan, math.nan, False, None)
-        self._rows.append((t, q, dq, tau, det))
+        frame_t = math.nan if m.frame_t is None else float(m.frame_t)
+        if m.frame_t is not None and not math.isfinite(frame_t):
+            raise RecordingError(self.directory, f"measurement at t={t!r}: frame_t {m.frame_t!r} is not finite")
+        self._rows.append((t, q, dq, tau, det, frame_t))
         self._last_t = t
         self._n_meas += 1
 
@@ -671,6 +674,7 @@ class RecordingWriter:
                 "det_v": np.full(K, np.nan),
                 "det_fallback": np.zeros(K, dtype=bool),
                 "det_label": np.full(K, None, dtype=object),
+                "frame_t": np.full(K, np.nan),
             }
         )
         self._last_t = float(t[-1])
@@ -692,6 +696,7 @@ class RecordingWriter:
                 "det_v": np.array([d[2] for d in dets], dtype=float),
                 "det_fallback": np.array([d[3] for d in dets], dtype=bool),
                 "det_label": np.array([d[4] for d in dets], dtype=object),
+                "frame_t": np.array([r[5] for r in rows], dtype=float),
             }
         )
         self._rows = []
@@ -774,6 +779,7 @@ class RecordingWriter:
         cols["det_fallback"] = pa.array(cat["det_fallback"], pa.bool_())
         cols["det_t"] = pa.array(cat["det_t"], pa.float64())
         cols["det_label"] = pa.array(list(cat["det_label"]), pa.string())
+        cols["frame_t"] = pa.array(cat["frame_t"], pa.float64())
         return pa.table(cols)
 
     def _ground_truth_table(self) -> pa.Table:
@@ -897,7 +903,9 @@ class MeasurementSequence(Sequence):
                     fallback=bool(r.det_fallback[k]),
                 ),
             )
-        return Measurement(t=float(r.t[k]), q=r.q[k], dq=r.dq[k], tau_ext=r.tau_ext[k], detections=dets)
+        frame_t = float(r.frame_t[k]) if np.isfinite(r.frame_t[k]) else None
+        return Measurement(t=float(r.t[k]), q=r.q[k], dq=r.dq[k], tau_ext=r.tau_ext[k], detections=dets,
+                           frame_t=frame_t)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -963,6 +971,7 @@ class Recording:
     det_fallback: np.ndarray
     det_label: np.ndarray
     det_present: np.ndarray  # (K,) bool, a camera blob in this row
+    frame_t: np.ndarray  # (K,) s, time of the camera image evaluated with the row (found or not); NaN: none
     ground_truth: dict[str, np.ndarray] | None
     commands: list[tuple[float, ImpedanceCommand]] | None
     n_nonfinite: int
@@ -1052,6 +1061,9 @@ class Recording:
         else:
             det_label = np.full(K, "hole", dtype=object)
         det_label[~present] = None
+        # Time of the camera image evaluated with each row (NaN: none). Recordings written before the
+        # column existed: an image wherever there is a detection, none known elsewhere.
+        frame_t = _float_column(table, "frame_t", mpath) if "frame_t" in names else np.where(present, det_t, np.nan)
 
         finite = np.isfinite(blocks["q"]) & np.isfinite(blocks["dq"]) & np.isfinite(blocks["tau_ext"])
         n_nonfinite = int(np.count_nonzero(~finite.all(axis=1)))
@@ -1071,6 +1083,7 @@ class Recording:
             det_fallback=_frozen(det_fallback),
             det_label=_frozen(det_label),
             det_present=_frozen(present),
+            frame_t=_frozen(frame_t),
             ground_truth=ground_truth,
             commands=commands,
             n_nonfinite=n_nonfinite,

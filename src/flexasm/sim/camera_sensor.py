@@ -146,6 +146,7 @@ class CameraSensor:
         self._next_t = 0.0
         self.n_detections = 0
         self.n_misses = 0  # images in which no hole was found (occluded, out of view)
+        self.last_frame_t: float | None = None
         self._renderer: mujoco.Renderer | None = None
         # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
         self._cap_C = _fan_triangles(hole_openings(workcell.cfg.env.mesh, -self.cfg.dark_cap_depth),
@@ -293,9 +294,12 @@ class CameraSensor:
         return CameraDetection(t=float(t), u=float(u), v=float(v), fallback=True)
 
     def maybe_detect(self, t: float) -> CameraDetection | None:
-        """A detection from an image taken now, if 1/rate_hz has passed since the last image."""
+        """A detection from an image taken now, if 1/rate_hz has passed since the last image.
+
+        `last_frame_t` is the time of the latest image taken (set whether or not the hole was found)."""
         if t + 1e-9 < self._next_t:
             return None
+        self.last_frame_t = float(t)
         # Keep the phase (18 images per simulated second at any sample rate); after a long pause restart.
         self._next_t = self._next_t + self._period if self._next_t + self._period > t else t + self._period
         det = self.detect(self.render(), t) if self.mode == "rendered" else self.detect_fallback(t)

@@ -162,8 +162,13 @@ class SimRobot:
         tau_meas = tau_true + np.asarray(s.tau_bias) + (self.rng.normal(0.0, s.tau_sigma, n) if s.tau_sigma > 0 else 0.0)
         dq_meas = dq + (self.rng.normal(0.0, s.dq_sigma, n) if s.dq_sigma > 0 else 0.0)
         t = float(t)
-        det = self.camera.maybe_detect(t) if self.camera is not None else None
-        meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas, detections=() if det is None else (det,))
+        det, frame_t = None, None
+        if self.camera is not None:
+            before = self.camera.last_frame_t
+            det = self.camera.maybe_detect(t)
+            frame_t = self.camera.last_frame_t if self.camera.last_frame_t != before else None
+        meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas, detections=() if det is None else (det,),
+                           frame_t=frame_t)
         gt = GroundTruth(t=t, H_BC=self.wc.H_BC(), H_BD=self._H_BD_at_step1(), wrench_D=w_D,
                          tau_ext_true=tau_true.copy(), contact_force=float(np.linalg.norm(w_D[:3])))
         self.latest_ground_truth = gt

@@ -20,7 +20,7 @@ from flexasm.estimation.offline import EstimatorConfig
 from flexasm.geometry import parts, se3
 from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
 from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario
-from flexasm.skills.insert import InsertConfig, Uncertainty
+from flexasm.skills.insert import PUB5_ESTIMATOR, InsertConfig, Uncertainty
 
 
 class _Strict(BaseModel):
@@ -146,10 +146,10 @@ def _from_spec(spec: InsertScenarioSpec, base_dir: Path, strategy: str | None) -
     if "T" not in env.frames:
         raise ConfigError("goal_H_CT", None, "the environment part has no frame T: give goal_H_CT")
     sc = Scenario(spec.name, f"scenario file {spec.name}", held=lambda: held, env=lambda: env,
-                  twist=base.twist if base else False,
+                  twist=base.twist if base else False, roll_deg=base.roll_deg if base else 0.0,
                   H_BCbar=spec.nominal_pose.H() if spec.nominal_pose else None,
                   H_AD=spec.grasp_H_AD.H() if spec.grasp_H_AD else None)
-    est = EstimatorConfig(**_overrides(EstimatorConfig, {"n": 320, **spec.estimator}, "estimator"))
+    est = replace(PUB5_ESTIMATOR, **_overrides(EstimatorConfig, spec.estimator, "estimator"))
     skill = _overrides(InsertConfig, spec.skill, "skill")
     cfg = InsertConfig(**{"strategy": strategy or spec.strategy, "estimator": est, **skill})
     if spec.uncertainty is not None:

@@ -29,6 +29,7 @@ class Scenario:
     held: Callable[[], Part]
     env: Callable[[], Part]
     twist: bool = True  # keep the +-3 deg turns of T-bar
+    roll_deg: float = 0.0  # T-bar's tilt about x while meeting the entrance (`tilt_and_align_path`)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     H_BCbar: np.ndarray | None = None  # nominal pose; None: on the table at TABLE_XY
     H_AD: np.ndarray | None = None  # grasp; None: the part hangs below the flange, D at its bottom
@@ -37,7 +38,7 @@ class Scenario:
               arm: ArmConfig | None = None) -> "ScenarioInstance":
         held, env = self.held(), self.env()
         depth = -env.frames["T"][2, 3]
-        path = tilt_and_align_path(depth, twist=self.twist)
+        path = tilt_and_align_path(depth, twist=self.twist, roll_deg=self.roll_deg)
         # The block stands on the table top (z = 0 in B); C is its entrance.
         z_C = -float(env.mesh.bounds[0, 2])
         H_BCbar = (se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C])) if self.H_BCbar is None
