@@ -127,3 +127,17 @@ def test_tilt_and_align_roll_tilts_about_x_until_the_part_is_aligned():
             assert angle < 1e-9
     with pytest.raises(ConfigError, match="roll_deg"):
         tilt_and_align_path(0.1, roll_deg=45.0)
+
+
+def test_a_peg_pressed_against_a_carried_hole_stalls_relative_to_the_estimate():
+    """The hole moves at 2 mm/s and the peg, pressed against it, moves along: in the base frame it never
+    rests, relative to the (moving) estimate it does."""
+    far = ObjectCentricPath(np.stack([T(0, 0, 0.0), T(0.02, 0, -0.01), T(0, 0, -0.05)]))  # point 1 behind a wall
+    base, rel = AdaptivePathExecutor(far), AdaptivePathExecutor(far, stall_relative=True)
+    for exe in (base, rel):
+        exe.l = 1
+        for k in range(40):  # 4 s at 10 Hz; the peg 10 mm short of point 1, carried with the hole
+            H_BC_hat = T(0.6, 0.002 * 0.1 * k, 0.1)
+            exe.next_target(H_BC_hat, H_BC_hat @ T(0.01, 0, -0.01), t=0.1 * k)
+    assert base.l == 1 and base.n_stalled == 0
+    assert rel.l == 2 and rel.n_stalled == 1

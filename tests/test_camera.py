@@ -132,3 +132,52 @@ def test_an_image_without_a_detection_is_negative_information():
     assert np.all(VisualLikelihood(cam, ev).log_likelihood(X, miss) == 0.0)  # the paper's rule
     with pytest.raises(ConfigError, match="p_miss"):
         VisualLikelihood(cam, ev, p_miss=0.0)
+    # A hole seen 150 mm from the peg: the paper's rule leaves a hypothesis under the peg untouched (it
+    # "may be occluded"); the detection rule weighs it (there is one hole, seen elsewhere). A detection
+    # next to the peg's projection is not trusted by the detection rule.
+    from flexasm.robot.interface import CameraDetection
+
+    u, v = cam.project(vis.hole_centres_B(X[1:2]))[0]
+    seen = Measurement(0.0, q, np.zeros(7), np.zeros(7), (CameraDetection(0.0, u, v),), frame_t=0.0)
+    paper, rule = VisualLikelihood(cam, ev), VisualLikelihood(cam, ev, occlusion_rule="detection")
+    assert paper.log_likelihood(X[:1], seen)[0] == 0.0 and rule.log_likelihood(X[:1], seen)[0] < -100.0
+    assert rule.log_likelihood(X[1:2], seen)[0] == pytest.approx(0.0)
+    u0, v0 = cam.project(vis.hole_centres_B(X[:1]))[0]
+    near = Measurement(0.0, q, np.zeros(7), np.zeros(7), (CameraDetection(0.0, u0, v0),), frame_t=0.0)
+    assert np.all(rule.log_likelihood(X, near) == 0.0)
+
+
+@pytest.mark.parametrize("share", [0.0, 0.1])
+def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
+    """The whole cloud 60 mm off (as after a runaway): reweighting alone cannot bring it back; samples put
+    on the ray of detections no particle explains do (sensor resetting)."""
+    from dataclasses import replace
+
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.geometry import parts
+    from flexasm.robot.interface import CameraDetection, Measurement
+    from flexasm.robot.kinematics import RobotModel
+
+    robot = RobotModel.iiwa14()
+    held, env = parts.round_peg(), parts.round_hole()
+    H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
+    cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
+    cfg = EstimatorConfig(policy="bridge", n=200, state="constant-velocity", init_half_width=(10e-3, 10e-3, 5e-3),
+                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3, reset_share=share, occlusion_rule="detection")
+    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
+                                                     init_offset=(0, 0, 0)))
+    q = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])  # the peg away from the hole
+    H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
+    rng = np.random.default_rng(1)
+    est = Estimator.create(robot, H_AD, H_BCbar, contact, cfg, rng, camera=cam)
+    est.filter.X[:, 0] += 0.06  # lost: every particle 60 mm off in x
+    x_true = np.array([2e-3, -1e-3, 0.0])
+    uv = cam.project((H_BCbar[:3, :3] @ x_true + H_BCbar[:3, 3])[None])[0]
+    for k in range(66):  # 2 s at 33 Hz, a detection at every other sample
+        det = (CameraDetection(k / 33.0, float(uv[0]), float(uv[1])),) if k % 2 == 0 else ()
+        est.filter.step(Measurement(k / 33.0, q, np.zeros(7), np.zeros(7), det, frame_t=k / 33.0 if det else None))
+    err = np.linalg.norm(est.mean()[[0, 2]] - x_true[:2])
+    if share > 0:
+        assert err < 3e-3
+    else:
+        assert err > 40e-3

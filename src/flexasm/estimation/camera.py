@@ -85,6 +85,12 @@ class VisualLikelihood:
     occlusion_px: float = 100.0  # Publication 4 Sec. 6.2
     p_miss: float | None = None  # None: no information from an image without a detection (the paper)
     miss_px: float = 200.0  # px, twice the occlusion radius
+    # "particle": the paper's rule, a particle near D's projection gets 1 even when the hole is seen far
+    # from the peg; such particles are immune to the camera, and a cloud that moves along with the peg
+    # cannot be corrected (measured: the moving-hole runaways). "detection": the rule decides whether
+    # the detection is trusted: one within occlusion_px of D's projection (the peg may cut the hole) is
+    # ignored, any other weighs every particle (there is one hole, and it was seen there).
+    occlusion_rule: str = "particle"
 
     def __post_init__(self):
         if not self.sigma_px > 0 or not self.occlusion_px >= 0:
@@ -93,6 +99,8 @@ class VisualLikelihood:
             raise ConfigError("p_miss", self.p_miss, "must be None or a probability in (0, 1]")
         if not (np.isfinite(self.miss_px) and self.miss_px >= 0):
             raise ConfigError("miss_px", self.miss_px, "must be a finite distance >= 0 in pixels")
+        if self.occlusion_rule not in ("particle", "detection"):
+            raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' or 'detection'")
 
     def hole_centres_B(self, X: np.ndarray) -> np.ndarray:
         ev = self.evaluator
@@ -117,6 +125,12 @@ class VisualLikelihood:
         uv, to_D = self._uv(X, measurement)
         r = (uv - np.array([det.u, det.v])) / self.sigma_px
         ll = -0.5 * np.einsum("ij,ij->i", r, r)
+        if self.occlusion_rule == "detection":
+            ev = self.evaluator
+            uv_D = self.camera.project(ev.robot.fk(measurement.q, ev.H_AD)[None, :3, 3])[0]
+            if np.linalg.norm(np.array([det.u, det.v]) - uv_D) < self.occlusion_px:
+                return np.zeros(len(X))
+            return np.where(np.isfinite(ll), ll, -np.inf)  # a hole behind the camera cannot have been seen
         occluded = to_D < self.occlusion_px
         return np.where(occluded | ~np.isfinite(ll), 0.0, ll)
 
@@ -142,3 +156,47 @@ def init_along_ray(camera: PinholeCamera, u: float, v: float, z_B: tuple[float, 
     X = np.zeros((n, 6))
     X[:, 0::2] = p_Cbar
     return X
+
+
+@dataclass
+class SensorResetting:
+    """A propagation stage: replace a share of the particles by samples along the ray of a detection that no
+    particle explains (sensor-resetting localisation, Lenser and Veloso 2000; not in Publication 4).
+
+    A particle filter whose whole cloud has moved away from a part (measured in the moving-hole runs: the
+    estimate and the arm chasing it 100-230 mm off) cannot come back by reweighting alone, however clearly
+    the camera sees the part elsewhere. When no particle's hole centre projects within `gate_px` of the
+    detection, `share` of the particles (drawn at random, velocities kept) are placed on the detection's ray
+    (`init_along_ray`, heights uniform in `z_B`); the likelihood of the same step then weighs them.
+    """
+
+    visual: VisualLikelihood
+    z_B: tuple[float, float]  # m, the part's possible heights in B
+    share: float = 0.1
+    gate_px: float = 30.0  # 3 sigma_px
+
+    def __post_init__(self):
+        if not 0.0 < self.share <= 1.0:
+            raise ConfigError("reset_share", self.share, "must be in (0, 1]")
+        if not self.gate_px > 0:
+            raise ConfigError("reset_gate_px", self.gate_px, "must be > 0")
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        if not measurement.detections:
+            return X
+        det = measurement.detections[-1]
+        uv, _ = self.visual._uv(X, measurement)
+        dist = np.linalg.norm(uv - np.array([det.u, det.v]), axis=1)
+        if np.any(dist <= self.gate_px):  # the cloud explains the detection (NaN, behind the camera: no)
+            return X
+        vis = self.visual
+        k = max(1, int(round(self.share * len(X))))
+        idx = rng.choice(len(X), k, replace=False)
+        new = init_along_ray(vis.camera, det.u, det.v, self.z_B, k, rng, vis.evaluator.H_CbarB, vis.sigma_px)
+        out = X.copy()
+        state = vis.evaluator.state
+        if hasattr(state, "position_index"):  # constant velocity: positions from the ray, velocities kept
+            out[np.ix_(idx, list(state.position_index))] = new[:, 0::2]
+        else:  # position or pose state: positions from the ray, rotations kept
+            out[idx, :3] = new[:, 0::2]
+        return out

@@ -57,6 +57,10 @@ class EstimatorConfig:
     # detection tells nothing).
     p_miss: float | None = None
     miss_px: float = 200.0  # px
+    # With a camera: share of the particles put on the ray of a detection no particle explains
+    # (`camera.SensorResetting`); 0: off (the paper).
+    reset_share: float = 0.0
+    occlusion_rule: Literal["particle", "detection"] = "particle"  # `VisualLikelihood.occlusion_rule`
     # N/m, k_C of the virtual contact. Publication 2 gives none; Publication 4's 25 kN/m needs 1.2 mm of
     # virtual penetration to explain the 30 N of the final push, a bias of the estimate along z
     # (measured: 1.4-1.6 mm; 0.3 mm at 100 kN/m, 0.06 mm at 400 kN/m).
@@ -82,6 +86,10 @@ class EstimatorConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
+        if self.occlusion_rule not in ("particle", "detection"):
+            raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
+        if not 0.0 <= self.reset_share <= 1.0:
+            raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
         if self.l_max < 0:
@@ -210,7 +218,16 @@ class Estimator:
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
             from flexasm.estimation.camera import VisualLikelihood
 
-            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.miss_px)
+            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.miss_px,
+                                   cfg.occlusion_rule)
+            if cfg.reset_share > 0:
+                from flexasm.estimation.camera import SensorResetting
+
+                z_index = 4 if cfg.state == "constant-velocity" else 2
+                c_z, h_z = cfg.init_offset[z_index], cfg.init_half_width[z_index] * (2.0 if cfg.init == "gaussian" else 1.0)
+                z0 = float(np.linalg.inv(ev.H_CbarB)[2, 3])  # Cbar's z axis is the table normal
+                prop = Chain((prop, SensorResetting(vis, (z0 + c_z - h_z, z0 + c_z + h_z), cfg.reset_share,
+                                                    3.0 * cfg.sigma_px)))
             lik = vis if lik is None else ProductLikelihood((lik, vis))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
         return cls(pf, ev, cfg)

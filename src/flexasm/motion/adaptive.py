@@ -101,6 +101,10 @@ class AdaptivePathExecutor:
     stall_s: float | None = 1.0
     stall_m: float = 0.5e-3
     stall_rad: float = np.deg2rad(0.5)
+    # True for a moving hole: the peg that follows a carried hole never stalls in the base frame (2 mm/s
+    # is 2 mm per stall_s; measured: stuck at T-bar's push point for 20 s, every run), so its pose is
+    # taken relative to the estimated hole instead.
+    stall_relative: bool = False
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule
 
@@ -141,7 +145,7 @@ class AdaptivePathExecutor:
         H_CD_hat = se3.inv(H_BC_hat) @ H_BD
         d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
         reached = d_T < self.d_T_max and d_R < self.d_R_max
-        if not self.at_last_point and (reached or self._stalled(t, H_BD)):
+        if not self.at_last_point and (reached or self._stalled(t, H_CD_hat if self.stall_relative else H_BD)):
             self.n_stalled += not reached
             self._anchor = None
             self.l += 1  # reached: schedule the next point (line 13-14)

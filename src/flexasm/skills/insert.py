@@ -231,7 +231,8 @@ class InsertPart(Skill):
         est = Estimator.create(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, rng,
                                camera=self.camera)
         local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
-        exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local)
+        exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
+                                   stall_relative=self.estimator_config.state == "constant-velocity")
         tr = self.trace = InsertTrace()
         d = est.evaluator.state.dim
         tr.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1) for _ in range(d)])
