@@ -85,8 +85,13 @@ PAPER_MOVING_HOLE = {
 GOALS_MOVING_HOLE = {"success": "10/10 per pair at 2 and 10 mm/s", "mean_final_error_mm": 1.0}
 MOVING_HOLE_PAIRS = ("square-peg", "round-in-square", "round-peg")
 # Publication 4 Table 1: N = 320, sigma_d = 0.5 mm, constant velocity + bridge test; the peg starts
-# moving at step 25, away from the hole so that the camera sees it first.
-PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3}
+# moving at step 25, away from the hole so that the camera sees it first. flexasm's additions (session 3,
+# each against a measured failure): an image without a detection is negative information (p_miss); a
+# detection no particle explains puts 10 % of the particles on its ray (sensor resetting); the occlusion
+# rule judges the detection, not the particles (the paper's rule made a cloud under the peg immune to
+# the camera).
+PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
+                  "occlusion_rule": "detection"}
 PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0}
 
 
