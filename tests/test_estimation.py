@@ -161,3 +161,82 @@ def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
     assert np.allclose(box.high, [8e-3, 8e-3, 4e-3]) and np.allclose(box.low, [-8e-3, -8e-3, -4e-3])
     X = np.array([[0.0, 0.0, 0.0], [9e-3, 0.0, 0.0]])
     assert np.array_equal(np.isfinite(box.log_likelihood(X, None)), [True, False])
+
+
+@pytest.mark.parametrize("state", ["position", "constant-velocity"])
+def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
+    """A retry forgets a wrong estimate in part: a static part's fresh particles come from its prior, a
+    moving part's from the prior's shape around where it is now, moving as estimated."""
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.kinematics import RobotModel
+
+    cfg = EstimatorConfig(n=2000, state=state, init="gaussian", init_half_width=(2e-3, 2e-3, 1e-3),
+                          init_offset=(1e-3, 0.0, 0.0))
+    contact = build_contact_model(parts.round_peg(), parts.round_hole(), cfg)
+    est = Estimator.create(RobotModel.iiwa14(), np.eye(4), se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06])),
+                           contact, cfg, np.random.default_rng(0))
+    f = est.filter
+    wrong = np.array([9e-3, 5e-3, -3e-3]) if state == "position" else np.array([30e-3, 2e-3, 5e-3, 0.0, 0.0, 0.0])
+    f.X[:] = wrong  # a collapsed, wrong cloud
+    f.log_w[:] = -np.log(f.n)
+    est.respread(0.25, np.random.default_rng(1))
+    at_wrong = np.all(np.isclose(f.X, wrong), axis=1)
+    assert abs(at_wrong.mean() - 0.25) < 0.01
+    assert np.allclose(f.weights, 1.0 / f.n)
+    fresh = f.X[~at_wrong]
+    pos = fresh if state == "position" else fresh[:, 0::2]
+    centre = np.array([1e-3, 0.0, 0.0]) if state == "position" else wrong[0::2]
+    assert np.allclose(pos.mean(axis=0), centre, atol=0.15e-3)
+    assert np.allclose(pos.std(axis=0), [2e-3, 2e-3, 1e-3], rtol=0.1)
+    if state == "constant-velocity":
+        assert np.allclose(fresh[:, 1::2], wrong[1::2])
+    with pytest.raises(ConfigError, match="retry_keep"):
+        est.respread(1.5, np.random.default_rng(1))
+
+
+def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
+    """A failed attempt says the hole is not (across its axis) where the skill aimed: those particles die,
+    whatever their height; a moving part's estimator has no exclusions (its old positions say nothing)."""
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.tactile import ExcludedRegions
+    from flexasm.estimation.state_space import PoseState
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.kinematics import RobotModel
+
+    ex = ExcludedRegions(PoseState())
+    X = np.array([[0.0, 0.0, 0.0, 0, 0, 0], [0.5e-3, 0.5e-3, 3e-3, 0, 0, 0], [1.2e-3, 0.0, 0.0, 0, 0, 0]])
+    assert np.array_equal(ex.log_likelihood(X, None), np.zeros(3))
+    ex.add((0.0, 0.0), 1e-3)
+    assert np.array_equal(np.isfinite(ex.log_likelihood(X, None)), [False, False, True])
+    with pytest.raises(ConfigError, match="radius"):
+        ex.add((0.0, 0.0), -1.0)
+    contact = build_contact_model(parts.round_peg(), parts.round_hole(), EstimatorConfig())
+    H = se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06]))
+    for state, has in (("position", True), ("pose", True), ("constant-velocity", False)):
+        cfg = EstimatorConfig(n=10, state=state, init_half_width=(1e-3,) * (3 if state == "position" else 6),
+                              init_offset=(0.0,) * (3 if state == "position" else 6))
+        est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact, cfg, np.random.default_rng(0))
+        assert (est.exclusions is not None) == has
+        if has:
+            assert est.exclusions in est.filter.likelihood.factors
+
+
+def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
+    """Mirror-image contacts leave two modes; their mean lies where neither puts the hole."""
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.kinematics import RobotModel
+
+    contact = build_contact_model(parts.round_peg(), parts.round_hole(), EstimatorConfig())
+    H = se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06]))
+    rng = np.random.default_rng(0)
+    X = np.concatenate([rng.normal([0.0, 3e-3, 0.0], 0.3e-3, (120, 3)), rng.normal([0.0, -3e-3, 0.0], 0.3e-3, (80, 3))])
+    for point, expect_y in (("mean", 0.6e-3), ("mode", 3e-3)):
+        est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact,
+                               EstimatorConfig(n=200, point_estimate=point), np.random.default_rng(0))
+        est.filter.X = X.copy()
+        assert abs(est.point()[1] - expect_y) < 0.2e-3, point
+        assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
+    with pytest.raises(ConfigError, match="point_estimate"):
+        EstimatorConfig(point_estimate="median")

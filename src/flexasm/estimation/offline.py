@@ -18,7 +18,8 @@ from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ForceProjection, GaussianSampler,
                                            PureDiffusion)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
-from flexasm.estimation.tactile import BoxSupport, ContactEvaluator, ProductLikelihood, TactileLikelihood
+from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
+                                       TactileLikelihood)
 from flexasm.geometry.parts import Part, get_part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 
@@ -71,6 +72,12 @@ class EstimatorConfig:
     init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
+    # The point estimate the skills steer by (`Estimator.point`): "mean", the papers' weighted mean; or
+    # "mode", the mean of the particles within mode_radius of the densest one, which for a cloud of
+    # several modes (a ring of hole positions around a peg resting on the face; mirror-image contacts)
+    # is one of them rather than a point between them that the contacts have excluded.
+    point_estimate: Literal["mean", "mode"] = "mean"
+    mode_radius: float = 2.0e-3  # m
     # A static state's posterior is zero outside its prior's support: the initial box (uniform) or 4 sigma
     # (Gaussian). Not in the papers, whose particles may leave it; False reproduces the papers' filter.
     prior_support: bool = True
@@ -86,6 +93,10 @@ class EstimatorConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
+        if self.point_estimate not in ("mean", "mode"):
+            raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
+        if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
+            raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
         if self.occlusion_rule not in ("particle", "detection"):
             raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
         if not 0.0 <= self.reset_share <= 1.0:
@@ -162,6 +173,14 @@ def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t)
 
 
+def draw_prior(cfg: EstimatorConfig, n: int, rng: np.random.Generator, centre=None) -> np.ndarray:
+    """n samples of the configured initial distribution; `centre` replaces its mean."""
+    c = cfg.init_offset if centre is None else centre
+    if cfg.init == "gaussian":
+        return gaussian(n, c, cfg.init_half_width, rng)
+    return uniform_box(n, c, cfg.init_half_width, rng)
+
+
 @dataclass
 class Estimator:
     """A particle filter wired to a robot, a grasp, a nominal pose and a contact model."""
@@ -169,6 +188,8 @@ class Estimator:
     filter: ParticleFilter
     evaluator: ContactEvaluator
     config: EstimatorConfig
+    # Where a static part is known not to be (failed attempts, `ExcludedRegions`); None for a moving part.
+    exclusions: ExcludedRegions | None = None
 
     @classmethod
     def create(cls, robot: RobotModel, H_AD, H_BCbar, contact, cfg: EstimatorConfig, rng: np.random.Generator,
@@ -195,10 +216,7 @@ class Estimator:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0])), prop))
-        if cfg.init == "gaussian":
-            X0 = gaussian(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
-        else:
-            X0 = uniform_box(cfg.n, cfg.init_offset, cfg.init_half_width, rng)
+        X0 = draw_prior(cfg, cfg.n, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
         if not cfg.tactile:
             if camera is None:
@@ -229,15 +247,53 @@ class Estimator:
                 prop = Chain((prop, SensorResetting(vis, (z0 + c_z - h_z, z0 + c_z + h_z), cfg.reset_share,
                                                     3.0 * cfg.sigma_px)))
             lik = vis if lik is None else ProductLikelihood((lik, vis))
+        exclusions = None
+        if cfg.state != "constant-velocity":
+            exclusions = ExcludedRegions(state)
+            lik = ProductLikelihood((*lik.factors, exclusions) if isinstance(lik, ProductLikelihood) else (lik, exclusions))
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
-        return cls(pf, ev, cfg)
+        return cls(pf, ev, cfg, exclusions)
 
     def mean(self) -> np.ndarray:
         return self.evaluator.state.mean(self.filter.X, self.filter.weights)
 
+    def respread(self, keep: float, rng: np.random.Generator) -> None:
+        """Forget what the estimate has become, in part: a share `keep` of the particles stays (drawn by
+        weight), the rest is drawn afresh from the prior, all with equal weights.
+
+        For a retry after a stall, which is evidence against the estimate. A static part's prior is the
+        initial distribution; a moving part's is its shape around the current estimate (the part has
+        moved since the start), velocities as estimated.
+        """
+        if not 0.0 <= keep <= 1.0:
+            raise ConfigError("retry_keep", keep, "must be in [0, 1]")
+        f = self.filter
+        n_keep = int(round(keep * f.n))
+        kept = f.X[rng.choice(f.n, size=n_keep, p=f.weights / f.weights.sum())] if n_keep else f.X[:0]
+        if self.config.state == "constant-velocity":
+            mean = f.weights @ f.X
+            fresh = draw_prior(self.config, f.n - n_keep, rng, centre=mean * np.array([1, 0, 1, 0, 1, 0]))
+            fresh[:, 1::2] = mean[1::2]
+        else:
+            fresh = draw_prior(self.config, f.n - n_keep, rng)
+        f.X = np.concatenate([kept, fresh])
+        f.log_w = np.full(f.n, -np.log(f.n))
+
+    def point(self) -> np.ndarray:
+        """The state the skills steer by: the weighted mean, or the mean of the densest mode
+        (`EstimatorConfig.point_estimate`)."""
+        if self.config.point_estimate == "mean":
+            return self.mean()
+        X, w, state = self.filter.X, self.filter.weights, self.evaluator.state
+        P = state.position(X)
+        near = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2) < self.config.mode_radius**2  # (N, N)
+        i = int(np.argmax(near @ w))  # the particle with the most weight within mode_radius
+        k = near[i]
+        return state.mean(X[k], w[k] / w[k].sum())
+
     def H_BC_hat(self) -> np.ndarray:
-        """ESTIMATEPARTPOSE: the estimated pose of the environment part in B."""
-        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.mean()[None])[0]
+        """ESTIMATEPARTPOSE: the estimated pose of the environment part in B (of `point()`)."""
+        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.point()[None])[0]
 
     def H_BC_particles(self) -> np.ndarray:
         """(N, 4, 4) hole poses of the particles, for the locally guided generator."""

@@ -7,7 +7,7 @@ Only the measurement (q, tau_ext), the robot's own kinematic model, the grasp
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -198,6 +198,36 @@ class BoxSupport:
     def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
         inside = np.all((X >= self.low) & (X <= self.high), axis=1)
         return np.where(inside, 0.0, -np.inf)
+
+
+@dataclass
+class ExcludedRegions:
+    """Negative information from failed attempts: hole positions the skill aimed at without the part going
+    in. log 0 for a particle whose lateral position (x, y in Cbar, across the hole axis) lies within the
+    region's radius of one of them, log 1 elsewhere; empty, it changes nothing.
+
+    For a static part only: a moving part's earlier positions say nothing about where it is now.
+    """
+
+    state: object  # the state space, for `position(X)`
+    centres: list = field(default_factory=list)  # (x, y) in m
+    radii: list = field(default_factory=list)  # m
+
+    def add(self, xy, radius: float) -> None:
+        xy = np.asarray(xy, dtype=float)
+        if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+            raise ConfigError("excluded region", xy, "needs a finite (x, y) position in m")
+        if not (np.isfinite(radius) and radius > 0):
+            raise ConfigError("excluded region radius", radius, "must be a finite length > 0 in m")
+        self.centres.append(xy)
+        self.radii.append(float(radius))
+
+    def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
+        if not self.centres:
+            return np.zeros(len(X))
+        P = self.state.position(X)[:, :2]
+        d = np.linalg.norm(P[:, None, :] - np.array(self.centres)[None], axis=2)  # (N, k)
+        return np.where(np.any(d < np.array(self.radii)[None], axis=1), -np.inf, 0.0)
 
 
 @dataclass

@@ -173,7 +173,8 @@ def run_case(c: Case) -> dict:
             "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
-            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction}
+            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
+            "retries": run.details.get("retries", 0)}
 
 
 def _init_worker(threads: int) -> None:

@@ -104,6 +104,18 @@ class InsertConfig:
     no_progress_s: float = 20.0  # s without the estimated goal distance shrinking by progress_m
     progress_m: float = 1.0e-3
     collapse_steps: int = 10  # consecutive updates no particle could explain
+    # Recovery (not in the papers): a stall is evidence against the estimate. After retry_after_s without
+    # progress the hole positions within retry_exclusion (across the hole axis) of the estimate the part
+    # failed at are excluded for good (`ExcludedRegions`; a static part only), the part is lifted `retreat`
+    # along the estimated hole axis for retreat_s, the particles are spread again (a share retry_keep
+    # kept, the rest from the prior) and the path starts over; at most `retries` times, then
+    # no_progress_s decides. 0 retries: the papers' skill.
+    retries: int = 3
+    retry_after_s: float = 12.0
+    retry_exclusion: float = 1.0e-3  # m, about twice the clearances of the parts here (0.5 mm)
+    retreat: float = 15e-3  # m
+    retreat_s: float = 2.0
+    retry_keep: float = 0.25
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
     # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
@@ -122,6 +134,14 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        for name in ("retry_after_s", "retreat", "retreat_s", "retry_exclusion"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        if not (isinstance(self.retries, int) and self.retries >= 0):
+            raise ConfigError("retries", self.retries, "must be an integer >= 0")
+        if not 0.0 <= self.retry_keep <= 1.0:
+            raise ConfigError("retry_keep", self.retry_keep, "must be in [0, 1]")
         if self.collapse_steps < 1:
             raise ConfigError("collapse_steps", self.collapse_steps, "must be >= 1")
 
@@ -248,8 +268,14 @@ class InsertPart(Skill):
         spread = np.inf
         n_cmd = 0
         outcome, reason = None, ""
+        retries_left, retreat_until, retreat_target, n_retries = cfg.retries, None, None, 0
         while outcome is None:
             c0 = time.perf_counter()
+            if retreat_until is not None and m.t >= retreat_until:  # lifted: spread the cloud, start over
+                est.respread(cfg.retry_keep, rng)
+                exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
+                                           stall_relative=exe.stall_relative)
+                retreat_until, best, t_best = None, np.inf, m.t
             collapsed_before = est.filter.n_collapsed
             diag = est.filter.step(m)
             rejected = rejected + 1 if est.filter.n_collapsed > collapsed_before else 0
@@ -262,7 +288,10 @@ class InsertPart(Skill):
                 spread = float(np.max(est.evaluator.state.position(diag.spread[None])))
             steps += 1
             if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
-                target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
+                if retreat_until is not None:
+                    target = retreat_target
+                else:
+                    target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
                 n_cmd += 1
                 next_cmd += period
@@ -283,7 +312,8 @@ class InsertPart(Skill):
                 X = est.filter.X
                 tr.histograms.append(np.stack([np.histogram(X[:, j], bins=tr.hist_edges[j])[0] for j in range(d)]))
             if progress is not None:
-                progress({"t": m.t - t0, "phase": f"path point {exe.l + 1}/{len(self.path)}",
+                phase = "lifting to retry" if retreat_until is not None else f"path point {exe.l + 1}/{len(self.path)}"
+                progress({"t": m.t - t0, "phase": phase + (f" (retry {n_retries})" if n_retries else ""),
                           "goal_distance_mm": 1e3 * dist, "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
                           "ess": diag.ess if diag else None})
             # Ending conditions, most specific first.
@@ -297,7 +327,17 @@ class InsertPart(Skill):
                                                            f"{np.rad2deg(rot):.2f} deg, spread {1e3 * spread:.2f} mm")
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
-            elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE:
+            elif (retries_left > 0 and retreat_until is None and m.t - t_best > cfg.retry_after_s
+                  and mode is not SkillMode.OBSERVE):
+                retries_left -= 1
+                n_retries += 1
+                if est.exclusions is not None:
+                    est.exclusions.add(est.evaluator.state.position(est.point()[None])[0, :2], cfg.retry_exclusion)
+                retreat_until = m.t + cfg.retreat_s
+                retreat_target = H_BD.copy()
+                retreat_target[:3, 3] += cfg.retreat * H_BC_hat[:3, 2]  # up the estimated hole axis
+                next_cmd = m.t
+            elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE and retreat_until is None:
                 outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated goal distance stuck at {1e3 * dist:.1f} mm "
                                                               f"for {cfg.no_progress_s:.0f} s")
             elif m.t - t0 > cfg.timeout_s:
@@ -329,5 +369,6 @@ class InsertPart(Skill):
             "path_points_reached": exe.l,
             "path_points": len(self.path),
             "path_points_stalled": exe.n_stalled,
+            "retries": n_retries,
         }
         return SkillResult(self.name, mode, timing, outcome, reason, m.t - t0, details)
