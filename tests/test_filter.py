@@ -138,3 +138,19 @@ def test_an_update_no_particle_explains_is_rejected_and_counted():
     m = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(2))
     assert pf.step(m) is None
     assert pf.n_collapsed == 1 and np.array_equal(pf.X, X0) and np.all(np.isfinite(pf.log_w))
+
+
+def test_contact_gated_search_runs_only_while_a_contact_is_felt():
+    """In free space the search sampler must not move particles (it carried a moving-hole estimate away
+    from the peg at ~20 mm/s); with a contact felt it runs as before."""
+    from flexasm.estimation.propagation import ContactGated
+
+    free, search = PureDiffusion(np.full(3, 0.1e-3)), PureDiffusion(np.full(3, 6e-3))
+    gated = ContactGated(search, free, tau_contact=3.0)
+    X = np.zeros((2000, 3))
+    for tau, expect in ((np.full(7, 0.5), free), (np.r_[4.0, np.zeros(6)], search)):
+        m = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=tau)
+        out = gated.propagate(X, m, np.random.default_rng(3))
+        assert np.array_equal(out, expect.propagate(X, m, np.random.default_rng(3)))
+    with pytest.raises(ConfigError, match="tau_contact"):
+        ContactGated(search, free, tau_contact=0.0)

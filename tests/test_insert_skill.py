@@ -33,6 +33,8 @@ def test_adaptive_tilt_and_align_inserts_the_profile_into_a_displaced_fixture():
     # The skill's own estimate of the goal distance ended the run, and it was not looking at the truth.
     assert run.details["estimated_goal_distance_mm"] < InsertConfig().goal_tolerance * 1e3
     assert len(skill.trace.cmd_t) == run.details["n_commands"] > 10
+    # ... and the part was felt to be in the hole before success was reported (pushed sideways, it stayed).
+    assert "pushed sideways" in run.reason and run.details["failed_checks"] == 0
 
 
 def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
@@ -139,3 +141,42 @@ def test_campaign_records_a_refused_case_and_goes_on():
                         ("uniform", (20e-3, 20e-3, 5e-3), (0.0, 0.0, 0.0))))
     assert row["outcome"] == "setup_failed" and not row["success"]
     assert "more than strategy 'tilt-and-align' handles" in row["reason"]
+
+
+@pytest.mark.slow
+def test_a_stalled_insertion_is_retried_elsewhere():
+    """The fixture lies 4 mm beyond what the program believes possible (+-1 mm), so the profile lands on
+    the ridges and stalls. The skill lifts it, excludes the failed estimate's neighbourhood and tries
+    again; when that stalls too it gives up with a reason (a typed failure, not a hang)."""
+    cfg = InsertConfig(strategy="tilt-and-align", retries=1, retry_after_s=4.0, no_progress_s=6.0, timeout_s=60.0)
+    run, skill, truth = run_insertion("profile-fixture", (0.0, 4.0, 0.0), cfg, Uncertainty("uniform", (1e-3, 1e-3, 1e-3)),
+                                      timing=TimingMode.LOCKSTEP)
+    assert not run.success and run.outcome == SkillOutcome.NO_PROGRESS.value, run.reason
+    assert run.details["retries"] == 1
+    (excluded,) = run.details["excluded_xy_mm"]
+    assert np.hypot(*excluded) < 1.5  # where it failed: inside the prior
+    tr = skill.trace
+    z = np.array([H[2, 3] for H in tr.H_BD])
+    lift = max(z[k:].max() - z[k] for k in range(len(z)))
+    assert lift > 0.6 * cfg.retreat  # the part was lifted off the ridges (measured, not commanded)
+
+
+def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows():
+    from flexasm.geometry import se3
+    from flexasm.skills.insert import _LateralCheck
+
+    R = se3.euler_zyx_to_matrix(np.array([[np.pi / 2, 0.0, 0.0]]))[0]  # C's x axis along B's y
+    H_BC = se3.make_pose(R, np.array([0.6, 0.0, 0.1]))
+    H_CD = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))
+    check = _LateralCheck(0.0, H_CD, H_CD, 3e-3, 0.5)
+    assert np.allclose(check.target(0.1, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 0])
+    assert np.allclose(check.target(0.6, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 1])
+    assert np.allclose(check.target(1.2, H_BC), H_BC @ H_CD)  # and back to the set-point
+    check.observe(0.7, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 0.4e-3, 0.002]))  # in the hole: clearance
+    assert check.passed and abs(check.moved - 0.4e-3) < 1e-9 and not check.done(1.4) and check.done(1.5)
+    check.observe(1.2, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # on the way back: not counted
+    assert check.passed
+    check.observe(0.8, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # beside it: followed the push
+    assert not check.passed
+    with pytest.raises(ConfigError, match="verify_lateral"):
+        InsertConfig(verify_lateral=-1.0)

@@ -15,8 +15,8 @@ import numpy as np
 from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
-from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ForceProjection, GaussianSampler,
-                                           PureDiffusion)
+from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ContactGated, ForceProjection,
+                                           GaussianSampler, PureDiffusion)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
                                        TactileLikelihood)
@@ -48,6 +48,9 @@ class EstimatorConfig:
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
     d_t: float = 2.0e-3  # m
+    # Nm: the search sampler runs only while |tau_ext| reaches this (`propagation.ContactGated`); None:
+    # at every step (the papers).
+    search_tau: float | None = None
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
     tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
@@ -103,6 +106,8 @@ class EstimatorConfig:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
+        if self.search_tau is not None and not (np.isfinite(self.search_tau) and self.search_tau > 0):
+            raise ConfigError("search_tau", self.search_tau, "must be null or a finite torque > 0 in Nm")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         if self.init not in ("uniform", "gaussian"):
@@ -212,6 +217,8 @@ class Estimator:
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
         else:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
+        if cfg.search_tau is not None and cfg.policy != "diffusion":
+            prop = ContactGated(prop, diffusion, cfg.search_tau)
         if cfg.force_projection:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler

@@ -177,3 +177,27 @@ class ForceProjection:
         pos = list(getattr(ev.state, "position_index", (0, 1, 2)))
         out[np.ix_(idx, pos)] += step[:, None] * u_Cbar
         return out
+
+
+@dataclass
+class ContactGated:
+    """The search sampler only while the joints feel a contact (|tau_ext| >= tau_contact); else `free`.
+
+    Not in the papers, which search at every step. In free space the search has nothing to find, yet the
+    bridge test moves particles by up to half its 6 mm draws per step; while the peg chases the estimate,
+    every hypothesis under the peg dies and the moves carry the survivors ahead of it (measured on the
+    moving hole: the estimate fled the peg at ~20 mm/s to the 150 mm travel bound).
+    """
+
+    search: object  # GaussianSampler or BridgeTest
+    free: object  # the propagation without search (the diffusion)
+    tau_contact: float = 3.0  # Nm, about twice the sensor noise's norm (0.5 Nm per joint of 7)
+
+    def __post_init__(self):
+        if not (np.isfinite(self.tau_contact) and self.tau_contact > 0):
+            raise ConfigError("tau_contact", self.tau_contact, "must be a finite torque > 0 in Nm")
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        if np.linalg.norm(measurement.tau_ext) < self.tau_contact:
+            return self.free.propagate(X, measurement, rng)
+        return self.search.propagate(X, measurement, rng)

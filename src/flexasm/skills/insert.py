@@ -107,15 +107,24 @@ class InsertConfig:
     # Recovery (not in the papers): a stall is evidence against the estimate. After retry_after_s without
     # progress the hole positions within retry_exclusion (across the hole axis) of the estimate the part
     # failed at are excluded for good (`ExcludedRegions`; a static part only), the part is lifted `retreat`
-    # along the estimated hole axis for retreat_s, the particles are spread again (a share retry_keep
-    # kept, the rest from the prior) and the path starts over; at most `retries` times, then
-    # no_progress_s decides. 0 retries: the papers' skill.
+    # along the estimated hole axis (with a camera: back to the start pose, out of the camera's line of
+    # sight) for at least retreat_s, the particles are spread again (a share retry_keep kept, the rest from
+    # the prior; with a camera: on the ray of its next detection) and the path starts over; at most
+    # `retries` times, then no_progress_s decides. 0 retries: the papers' skill.
     retries: int = 3
     retry_after_s: float = 12.0
     retry_exclusion: float = 1.0e-3  # m, about twice the clearances of the parts here (0.5 mm)
     retreat: float = 15e-3  # m
     retreat_s: float = 2.0
     retry_keep: float = 0.25
+    # Before it reports success the skill checks, by feel, that the part is in the hole: the set-point is
+    # moved verify_lateral sideways along C's x, then y axis, verify_s each, then back; a part in a hole stays (within
+    # its clearance), one that rests beside it (on the table: measured, a cloud that ran away 110-170 mm
+    # with the peg "at the goal depth") follows. Both relative to the estimated hole, which a carried hole
+    # moves (measured in the base frame, two real successes at 2 mm/s failed the check). Moving more than
+    # half of verify_lateral fails the check, which counts as a stall (retry). None: no check (the papers).
+    verify_lateral: float | None = 3e-3  # m
+    verify_s: float = 0.75
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
     # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
@@ -138,6 +147,10 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        if self.verify_lateral is not None and not (np.isfinite(self.verify_lateral) and self.verify_lateral > 0):
+            raise ConfigError("verify_lateral", self.verify_lateral, "must be null or a finite length > 0 in m")
+        if not (np.isfinite(self.verify_s) and self.verify_s > 0):
+            raise ConfigError("verify_s", self.verify_s, "must be a finite number > 0")
         if not (isinstance(self.retries, int) and self.retries >= 0):
             raise ConfigError("retries", self.retries, "must be an integer >= 0")
         if not 0.0 <= self.retry_keep <= 1.0:
@@ -163,6 +176,40 @@ class InsertTrace:
     cmd_H_BD: list[np.ndarray] = field(default_factory=list)
     histograms: list[np.ndarray] = field(default_factory=list)  # (d, bins) per step
     hist_edges: np.ndarray | None = None
+
+
+@dataclass
+class _LateralCheck:
+    """The check before success (`InsertConfig.verify_lateral`): set-points and the measured sideways motion,
+    both relative to the estimated hole C (a carried hole moves the part in it along)."""
+
+    t0: float
+    H_CD0: np.ndarray  # measured pose of D relative to the estimated C at the start
+    H_Ccmd: np.ndarray  # the set-point that pressed the part to the goal, relative to the estimated C
+    step: float
+    dwell_s: float
+    moved: float = 0.0  # m, largest measured displacement across the hole axis
+
+    def _phase(self, t: float) -> int:
+        return int((t - self.t0) // self.dwell_s)  # 0: push along C's x, 1: along y, 2: back to the set-point
+
+    def target(self, t: float, H_BC_hat: np.ndarray) -> np.ndarray:
+        H = self.H_Ccmd.copy()
+        if self._phase(t) < 2:
+            H[:3, 3] += self.step * np.eye(3)[self._phase(t)]
+        return H_BC_hat @ H
+
+    def observe(self, t: float, H_CD: np.ndarray) -> None:
+        if self._phase(t) < 2:
+            d = H_CD[:3, 3] - self.H_CD0[:3, 3]
+            self.moved = max(self.moved, float(np.hypot(d[0], d[1])))
+
+    def done(self, t: float) -> bool:
+        return self._phase(t) >= 3
+
+    @property
+    def passed(self) -> bool:
+        return self.moved < 0.5 * self.step
 
 
 class InsertPart(Skill):
@@ -268,11 +315,21 @@ class InsertPart(Skill):
         spread = np.inf
         n_cmd = 0
         outcome, reason = None, ""
-        retries_left, retreat_until, retreat_target, n_retries = cfg.retries, None, None, 0
+        retries_left, retreat_until, retreat_targets, n_retries = cfg.retries, None, [], 0
+        use_camera = self.camera is not None and cfg.init_from_camera
+        check, n_failed_checks = None, 0
         while outcome is None:
             c0 = time.perf_counter()
-            if retreat_until is not None and m.t >= retreat_until:  # lifted: spread the cloud, start over
-                est.respread(cfg.retry_keep, rng)
+            if retreat_until is not None and m.t >= retreat_until and (
+                    np.linalg.norm(self.robot_model.fk(m.q, H_AD)[:3, 3] - retreat_targets[0][:3, 3]) < cfg.d_T_max
+                    or m.t >= retreat_until + 4 * cfg.retreat_s):
+                retreat_targets.pop(0)
+                retreat_until = m.t
+            if retreat_until is not None and not retreat_targets:  # back: spread the cloud, start over
+                if use_camera:  # the camera sees the hole again from the start pose: its ray, as at the start
+                    m = self._init_from_camera(robot, est, m, rng)
+                if not (use_camera and m.detections):
+                    est.respread(cfg.retry_keep, rng)
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                            stall_relative=exe.stall_relative)
                 retreat_until, best, t_best = None, np.inf, m.t
@@ -289,7 +346,9 @@ class InsertPart(Skill):
             steps += 1
             if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
                 if retreat_until is not None:
-                    target = retreat_target
+                    target = retreat_targets[0]
+                elif check is not None:
+                    target = check.target(m.t, H_BC_hat)
                 else:
                     target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
@@ -312,30 +371,59 @@ class InsertPart(Skill):
                 X = est.filter.X
                 tr.histograms.append(np.stack([np.histogram(X[:, j], bins=tr.hist_edges[j])[0] for j in range(d)]))
             if progress is not None:
-                phase = "lifting to retry" if retreat_until is not None else f"path point {exe.l + 1}/{len(self.path)}"
+                phase = ("lifting to retry" if retreat_until is not None else "checking the part is in the hole"
+                         if check is not None else f"path point {exe.l + 1}/{len(self.path)}")
                 progress({"t": m.t - t0, "phase": phase + (f" (retry {n_retries})" if n_retries else ""),
                           "goal_distance_mm": 1e3 * dist, "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
                           "ess": diag.ess if diag else None})
             # Ending conditions, most specific first.
             if dist < best - cfg.progress_m:
                 best, t_best = dist, m.t
+            at_goal = (mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance
+                       and rot < cfg.goal_rotation_tolerance and spread < cfg.goal_max_spread and retreat_until is None)
+            goal_reason = (f"estimated goal distance {1e3 * dist:.2f} mm, {np.rad2deg(rot):.2f} deg, "
+                           f"spread {1e3 * spread:.2f} mm")
+            failed_check, passed_check = "", False
+            if check is not None:  # the sideways check decides, not the estimate
+                check.observe(m.t, se3.inv(H_BC_hat) @ H_BD)
+                if check.done(m.t):
+                    passed_check = check.passed
+                    if passed_check:
+                        goal_reason = f"moved {1e3 * check.moved:.2f} mm when pushed sideways at the estimated goal"
+                    else:
+                        failed_check = (f"at the estimated goal the part moved {1e3 * check.moved:.1f} mm when pushed "
+                                        f"{1e3 * check.step:.0f} mm sideways: it is not in the hole")
+                        n_failed_checks += 1
+                    check = None
+                at_goal = False
             if robot.status is not RobotStatus.OK:
                 outcome, reason = SkillOutcome.ROBOT_STOPPED, robot.status.value
-            elif (mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance
-                  and rot < cfg.goal_rotation_tolerance and spread < cfg.goal_max_spread):
-                outcome, reason = SkillOutcome.SUCCEEDED, (f"estimated goal distance {1e3 * dist:.2f} mm, "
-                                                           f"{np.rad2deg(rot):.2f} deg, spread {1e3 * spread:.2f} mm")
+            elif passed_check or (at_goal and cfg.verify_lateral is None):
+                outcome, reason = SkillOutcome.SUCCEEDED, goal_reason
+            elif at_goal:
+                H_CB_hat = se3.inv(H_BC_hat)
+                check = _LateralCheck(m.t, H_CB_hat @ H_BD, H_CB_hat @ (tr.cmd_H_BD[-1] if tr.cmd_H_BD else H_BD),
+                                      cfg.verify_lateral, cfg.verify_s)
+                next_cmd = m.t
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
-            elif (retries_left > 0 and retreat_until is None and m.t - t_best > cfg.retry_after_s
-                  and mode is not SkillMode.OBSERVE):
+            elif check is not None:
+                pass  # checking: no stall rules
+            elif failed_check and not retries_left:
+                outcome, reason = SkillOutcome.NO_PROGRESS, failed_check
+            elif (retries_left > 0 and retreat_until is None and mode is not SkillMode.OBSERVE
+                  and (failed_check or m.t - t_best > cfg.retry_after_s)):
                 retries_left -= 1
                 n_retries += 1
                 if est.exclusions is not None:
                     est.exclusions.add(est.evaluator.state.position(est.point()[None])[0, :2], cfg.retry_exclusion)
                 retreat_until = m.t + cfg.retreat_s
-                retreat_target = H_BD.copy()
-                retreat_target[:3, 3] += cfg.retreat * H_BC_hat[:3, 2]  # up the estimated hole axis
+                lift = H_BD.copy()
+                lift[:3, 3] += cfg.retreat * H_BC_hat[:3, 2]  # up the estimated hole axis
+                retreat_targets = [lift]
+                if use_camera:  # then back to the start, where the arm does not hide the hole from the camera
+                    retreat_targets.append(H_BC_hat @ se3.make_pose(np.eye(3), np.asarray(cfg.start_offset)) @
+                                           self.path.H_CD[0])
                 next_cmd = m.t
             elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE and retreat_until is None:
                 outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated goal distance stuck at {1e3 * dist:.1f} mm "
@@ -370,5 +458,7 @@ class InsertPart(Skill):
             "path_points": len(self.path),
             "path_points_stalled": exe.n_stalled,
             "retries": n_retries,
+            "failed_checks": n_failed_checks,
+            "excluded_xy_mm": [] if est.exclusions is None else [(1e3 * c).round(3).tolist() for c in est.exclusions.centres],
         }
         return SkillResult(self.name, mode, timing, outcome, reason, m.t - t0, details)
