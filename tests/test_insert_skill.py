@@ -168,12 +168,16 @@ def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows(
     R = se3.euler_zyx_to_matrix(np.array([[np.pi / 2, 0.0, 0.0]]))[0]  # C's x axis along B's y
     H_BC = se3.make_pose(R, np.array([0.6, 0.0, 0.1]))
     H_CD = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))
-    check = _LateralCheck(0.0, H_CD, H_CD, 3e-3, 0.5)
+    check = _LateralCheck(0.0, H_CD, H_CD, 3e-3, 0.5, H_BC)
     assert np.allclose(check.target(0.1, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 0])
     assert np.allclose(check.target(0.6, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 1])
-    assert np.allclose(check.target(1.2, H_BC), H_BC @ H_CD)  # and back to the set-point
+    assert np.allclose(check.target(1.2, H_BC), H_BC @ H_CD)  # back, and pressed again
+    H_press = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.07]))
+    check = _LateralCheck(0.0, H_CD, H_press, 3e-3, 0.5, H_BC)
+    assert np.allclose(check.target(0.1, H_BC)[:3, 3], (H_BC @ H_CD)[:3, 3] + 3e-3 * R[:, 0])  # no press
+    assert np.allclose(check.target(1.6, H_BC), H_BC @ H_press)
     check.observe(0.7, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 0.4e-3, 0.002]))  # in the hole: clearance
-    assert check.passed and abs(check.moved - 0.4e-3) < 1e-9 and not check.done(1.4) and check.done(1.5)
+    assert check.passed and abs(check.moved - 0.4e-3) < 1e-9 and not check.done(1.9) and check.done(2.0)
     check.observe(1.2, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # on the way back: not counted
     assert check.passed
     check.observe(0.8, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # beside it: followed the push

@@ -117,14 +117,15 @@ class InsertConfig:
     retreat: float = 15e-3  # m
     retreat_s: float = 2.0
     retry_keep: float = 0.25
-    # Before it reports success the skill checks, by feel, that the part is in the hole: the set-point is
-    # moved verify_lateral sideways along C's x, then y axis, verify_s each, then back; a part in a hole stays (within
-    # its clearance), one that rests beside it (on the table: measured, a cloud that ran away 110-170 mm
+    # Before it reports success the skill checks, by feel, that the part is in the hole: at the measured
+    # depth (pressed, friction held the part in a corner of its clearance, 0.7 mm off) the set-point is
+    # moved verify_lateral sideways along C's x, then y axis, then back, then pressed again, verify_s
+    # each; a part in a hole stays (within its clearance), one that rests beside it (on the table: measured, a cloud that ran away 110-170 mm
     # with the peg "at the goal depth") follows. Both relative to the estimated hole, which a carried hole
     # moves (measured in the base frame, two real successes at 2 mm/s failed the check). Moving more than
     # half of verify_lateral fails the check, which counts as a stall (retry). None: no check (the papers).
-    verify_lateral: float | None = 3e-3  # m
-    verify_s: float = 0.75
+    verify_lateral: float | None = 2e-3  # m
+    verify_s: float = 0.5
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
     # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
@@ -185,16 +186,21 @@ class _LateralCheck:
 
     t0: float
     H_CD0: np.ndarray  # measured pose of D relative to the estimated C at the start
-    H_Ccmd: np.ndarray  # the set-point that pressed the part to the goal, relative to the estimated C
+    H_Cpress: np.ndarray  # the set-point that pressed the part to the goal, relative to the estimated C
     step: float
     dwell_s: float
+    H_BC0: np.ndarray  # the estimated hole at the start
     moved: float = 0.0  # m, largest measured displacement across the hole axis
 
     def _phase(self, t: float) -> int:
-        return int((t - self.t0) // self.dwell_s)  # 0: push along C's x, 1: along y, 2: back to the set-point
+        # 0: push along C's x, 1: along y (both at the measured depth), 2: back, 3: pressed again
+        return int((t - self.t0) // self.dwell_s)
 
     def target(self, t: float, H_BC_hat: np.ndarray) -> np.ndarray:
-        H = self.H_Ccmd.copy()
+        if self._phase(t) >= 3:
+            return H_BC_hat @ self.H_Cpress
+        H = self.H_Cpress.copy()
+        H[2, 3] = self.H_CD0[2, 3]  # no press: friction would hold the part where a push left it
         if self._phase(t) < 2:
             H[:3, 3] += self.step * np.eye(3)[self._phase(t)]
         return H_BC_hat @ H
@@ -205,7 +211,7 @@ class _LateralCheck:
             self.moved = max(self.moved, float(np.hypot(d[0], d[1])))
 
     def done(self, t: float) -> bool:
-        return self._phase(t) >= 3
+        return self._phase(t) >= 4
 
     @property
     def passed(self) -> bool:
@@ -347,8 +353,9 @@ class InsertPart(Skill):
             if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
                 if retreat_until is not None:
                     target = retreat_targets[0]
-                elif check is not None:
-                    target = check.target(m.t, H_BC_hat)
+                elif check is not None:  # a static hole: the estimate the goal was reached with (the pushes'
+                    # contacts move the estimate: measured 0.06 -> 0.7 mm); a moving one: where it is now
+                    target = check.target(m.t, H_BC_hat if exe.stall_relative else check.H_BC0)
                 else:
                     target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
@@ -385,7 +392,7 @@ class InsertPart(Skill):
                            f"spread {1e3 * spread:.2f} mm")
             failed_check, passed_check = "", False
             if check is not None:  # the sideways check decides, not the estimate
-                check.observe(m.t, se3.inv(H_BC_hat) @ H_BD)
+                check.observe(m.t, se3.inv(H_BC_hat if exe.stall_relative else check.H_BC0) @ H_BD)
                 if check.done(m.t):
                     passed_check = check.passed
                     if passed_check:
@@ -403,7 +410,7 @@ class InsertPart(Skill):
             elif at_goal:
                 H_CB_hat = se3.inv(H_BC_hat)
                 check = _LateralCheck(m.t, H_CB_hat @ H_BD, H_CB_hat @ (tr.cmd_H_BD[-1] if tr.cmd_H_BD else H_BD),
-                                      cfg.verify_lateral, cfg.verify_s)
+                                      cfg.verify_lateral, cfg.verify_s, H_BC_hat)
                 next_cmd = m.t
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
