@@ -120,10 +120,11 @@ class InsertConfig:
     # Before it reports success the skill checks, by feel, that the part is in the hole: at the measured
     # depth (pressed, friction held the part in a corner of its clearance, 0.7 mm off) the set-point is
     # moved verify_lateral sideways along C's x, then y axis, then back, then pressed again, verify_s
-    # each; a part in a hole stays (within its clearance), one that rests beside it (on the table: measured, a cloud that ran away 110-170 mm
-    # with the peg "at the goal depth") follows. Both relative to the estimated hole, which a carried hole
-    # moves (measured in the base frame, two real successes at 2 mm/s failed the check). Moving more than
-    # half of verify_lateral fails the check, which counts as a stall (retry). None: no check (the papers).
+    # each; a part in a hole stays (within its clearance), one that rests beside it follows (measured: on
+    # the table, a cloud that had run away 110-170 mm, the peg "at the goal depth"). Both relative to the
+    # estimated hole, which a carried hole moves (measured in the base frame, two real successes at 2 mm/s
+    # failed the check). Moving more than half of verify_lateral fails the check, which counts as a stall
+    # (retry). None: no check (the papers).
     verify_lateral: float | None = 2e-3  # m
     verify_s: float = 0.5
     timeout_s: float = 120.0
