@@ -104,13 +104,14 @@ def test_insert_cli_writes_a_report(tmp_path):
     f = tmp_path / "small.yaml"
     f.write_text("base: profile-fixture\ntrue_offset: {xyz_mm: [1.0, 0.5, 1.0]}\n"
                  "uncertainty: {position_mm: [3, 3, 3]}\nstrategy: tilt-and-align\n")
-    r = subprocess.run([EXE, "insert", "--scenario", str(f), "--json", "--out", str(tmp_path / "rep")],
-                       capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    # lockstep: the outcome does not depend on how busy the machine is (realtime: the experiments' tests)
+    r = subprocess.run([EXE, "insert", "--scenario", str(f), "--json", "--timing", "lockstep",
+                        "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=600, env=dict(os.environ))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out) == {"scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
                         "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm"}
-    assert out["timing_mode"] == "realtime" and out["strategy"] == "tilt-and-align"
+    assert out["timing_mode"] == "lockstep" and out["strategy"] == "tilt-and-align"
     assert out["success"], out
     rep = tmp_path / "rep"
     for name in ("summary.json", "sample_evolution.png", "commands.png", "errors.png", "recording/meta.json"):
@@ -169,18 +170,22 @@ def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows(
     H_BC = se3.make_pose(R, np.array([0.6, 0.0, 0.1]))
     H_CD = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))
     check = _LateralCheck(0.0, H_CD, H_CD, 3e-3, 0.5, H_BC)
-    assert np.allclose(check.target(0.1, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 0])
-    assert np.allclose(check.target(0.6, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * R[:, 1])
-    assert np.allclose(check.target(1.2, H_BC), H_BC @ H_CD)  # back, and pressed again
+    for t, push in ((0.1, R[:, 0]), (0.6, -R[:, 0]), (1.1, R[:, 1]), (1.6, -R[:, 1])):
+        assert np.allclose(check.target(t, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * push)
+    assert np.allclose(check.target(2.2, H_BC), H_BC @ H_CD)  # back, and pressed again
     H_press = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.07]))
     check = _LateralCheck(0.0, H_CD, H_press, 3e-3, 0.5, H_BC)
     assert np.allclose(check.target(0.1, H_BC)[:3, 3], (H_BC @ H_CD)[:3, 3] + 3e-3 * R[:, 0])  # no press
-    assert np.allclose(check.target(1.6, H_BC), H_BC @ H_press)
-    check.observe(0.7, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 0.4e-3, 0.002]))  # in the hole: clearance
-    assert check.passed and abs(check.moved - 0.4e-3) < 1e-9 and not check.done(1.9) and check.done(2.0)
-    check.observe(1.2, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # on the way back: not counted
+    assert np.allclose(check.target(2.2, H_BC), H_BC @ H_CD)
+    assert np.allclose(check.target(2.7, H_BC), H_BC @ H_press)
+    # in the hole: from one side of a 2.5 mm clearance to the other (more than a one-way push may move)
+    check.observe(1.2, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 1.5e-3, 0.002]))
+    check.observe(1.7, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, -1.0e-3, 0.002]))
+    assert check.passed and abs(check.moved - 2.5e-3) < 1e-9 and not check.done(2.9) and check.done(3.0)
+    check.observe(2.2, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # on the way back: not counted
     assert check.passed
-    check.observe(0.8, se3.make_pose(np.eye(3), H_CD[:3, 3] + [0.0, 2.8e-3, 0.0]))  # beside it: followed the push
-    assert not check.passed
+    check.observe(0.3, se3.make_pose(np.eye(3), H_CD[:3, 3] + [2.8e-3, 0.0, 0.0]))  # beside it: followed the push
+    check.observe(0.8, se3.make_pose(np.eye(3), H_CD[:3, 3] + [-0.5e-3, 0.0, 0.0]))
+    assert not check.passed and abs(check.moved - 3.3e-3) < 1e-9
     with pytest.raises(ConfigError, match="verify_lateral"):
         InsertConfig(verify_lateral=-1.0)

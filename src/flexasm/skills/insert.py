@@ -118,13 +118,14 @@ class InsertConfig:
     retreat_s: float = 2.0
     retry_keep: float = 0.25
     # Before it reports success the skill checks, by feel, that the part is in the hole: at the measured
-    # depth (pressed, friction held the part in a corner of its clearance, 0.7 mm off) the set-point is
-    # moved verify_lateral sideways along C's x, then y axis, then back, then pressed again, verify_s
-    # each; a part in a hole stays (within its clearance), one that rests beside it follows (measured: on
-    # the table, a cloud that had run away 110-170 mm, the peg "at the goal depth"). Both relative to the
-    # estimated hole, which a carried hole moves (measured in the base frame, two real successes at 2 mm/s
-    # failed the check). Moving more than half of verify_lateral fails the check, which counts as a stall
-    # (retry). None: no check (the papers).
+    # depth the set-point is moved verify_lateral along C's +x, -x, +y, -y axes, then back, then pressed
+    # again, verify_s each; a part in a hole moves within its clearance, one that rests beside it follows
+    # (measured: on the table, a cloud that had run away 110-170 mm, the peg "at the goal depth"). Both
+    # relative to the estimated hole, which a carried hole moves (measured in the base frame, two real
+    # successes at 2 mm/s failed the check). A range of motion along x or y of verify_lateral or more
+    # (beside a hole: up to twice that) fails the check, which counts as a stall (retry); pushes both ways
+    # because a one-way push from one side of the clearance to the other is the whole clearance (measured:
+    # 0.93 mm in the profile fixture, a real success failed a 1 mm one-way bound). None: no check (papers).
     verify_lateral: float | None = 2e-3  # m
     verify_s: float = 0.5
     timeout_s: float = 120.0
@@ -191,32 +192,41 @@ class _LateralCheck:
     step: float
     dwell_s: float
     H_BC0: np.ndarray  # the estimated hole at the start
-    moved: float = 0.0  # m, largest measured displacement across the hole axis
+    lo: np.ndarray = field(default_factory=lambda: np.zeros(2))  # m, measured x, y range, relative to H_CD0
+    hi: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    # Phase k < 4 pushes along PUSHES[k] (C's +x, -x, +y, -y) at the measured depth; 4: back; 5: pressed again.
+    PUSHES = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
 
     def _phase(self, t: float) -> int:
-        # 0: push along C's x, 1: along y (both at the measured depth), 2: back, 3: pressed again
         return int((t - self.t0) // self.dwell_s)
 
     def target(self, t: float, H_BC_hat: np.ndarray) -> np.ndarray:
-        if self._phase(t) >= 3:
+        k = self._phase(t)
+        if k >= 5:
             return H_BC_hat @ self.H_Cpress
         H = self.H_Cpress.copy()
         H[2, 3] = self.H_CD0[2, 3]  # no press: friction would hold the part where a push left it
-        if self._phase(t) < 2:
-            H[:3, 3] += self.step * np.eye(3)[self._phase(t)]
+        if k < 4:
+            H[:3, 3] += self.step * self.PUSHES[k]
         return H_BC_hat @ H
 
     def observe(self, t: float, H_CD: np.ndarray) -> None:
-        if self._phase(t) < 2:
-            d = H_CD[:3, 3] - self.H_CD0[:3, 3]
-            self.moved = max(self.moved, float(np.hypot(d[0], d[1])))
+        if self._phase(t) < 4:
+            d = H_CD[:2, 3] - self.H_CD0[:2, 3]
+            self.lo, self.hi = np.minimum(self.lo, d), np.maximum(self.hi, d)
+
+    @property
+    def moved(self) -> float:
+        """m, the larger of the x and y ranges the part moved through: at most the clearance in a hole."""
+        return float(np.max(self.hi - self.lo))
 
     def done(self, t: float) -> bool:
-        return self._phase(t) >= 4
+        return self._phase(t) >= 6
 
     @property
     def passed(self) -> bool:
-        return self.moved < 0.5 * self.step
+        return self.moved < self.step
 
 
 class InsertPart(Skill):
