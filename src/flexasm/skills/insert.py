@@ -425,8 +425,11 @@ class InsertPart(Skill):
                 next_cmd = m.t
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
+            elif m.t - t0 > cfg.timeout_s:
+                outcome = SkillOutcome.OBSERVED if mode is SkillMode.OBSERVE else SkillOutcome.TIMEOUT
+                reason = f"{cfg.timeout_s:.0f} s"
             elif check is not None:
-                pass  # checking: no stall rules
+                pass  # checking: no stall rules (the timeout holds)
             elif failed_check and not retries_left:
                 outcome, reason = SkillOutcome.NO_PROGRESS, failed_check
             elif (retries_left > 0 and retreat_until is None and mode is not SkillMode.OBSERVE
@@ -446,9 +449,6 @@ class InsertPart(Skill):
             elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE and retreat_until is None:
                 outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated goal distance stuck at {1e3 * dist:.1f} mm "
                                                               f"for {cfg.no_progress_s:.0f} s")
-            elif m.t - t0 > cfg.timeout_s:
-                outcome = SkillOutcome.OBSERVED if mode is SkillMode.OBSERVE else SkillOutcome.TIMEOUT
-                reason = f"{cfg.timeout_s:.0f} s"
             if outcome is not None:
                 break
             # The next measurement: in realtime mode the arm moved on while we computed.
