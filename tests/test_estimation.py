@@ -116,6 +116,7 @@ def test_sliding_workpiece_smoke(tmp_path):
     for c in out["cases"]:
         assert c["peg"] == "round" and c["motion"] == "r" and c["n"] == 10
         assert np.isfinite(c["mean_position_error_mm"]) and np.isfinite(c["mean_rotation_error_deg"])
+        assert np.isfinite(c["mean_position_error_unprojected_mm"])
 
 
 def test_round_peg_rotation_velocity_based_drifts_constraint_based_does_not(tmp_path):
@@ -129,10 +130,12 @@ def test_round_peg_rotation_velocity_based_drifts_constraint_based_does_not(tmp_
     H = rec.ground_truth["H_BC"]
     turned = np.rad2deg(se3.rotation_distance(H[-1][:3, :3], H[0][:3, :3]))
     assert turned < 2.0  # the peg turned 10 deg; friction alone turns the hole
-    _, rot_velocity, _ = evaluate(path, "velocity", 32, seed=0)
-    _, rot_constraint, _ = evaluate(path, "constraint", 32, seed=0)
-    assert rot_velocity > 3.0
-    assert rot_constraint < 0.5 * rot_velocity
+    velocity, constraint = evaluate(path, "velocity", 32, seed=0), evaluate(path, "constraint", 32, seed=0)
+    assert velocity.rotation_deg > 3.0
+    assert constraint.rotation_deg < 0.5 * velocity.rotation_deg
+    # the mean sits ~1 mm inside the surfaces the peg presses (k_C = 25 kN/m); out of contact it does not
+    e = evaluate(path, "constraint", 100, seed=0)
+    assert not e.lost and e.position_unprojected_mm > 0.7 and e.position_mm < 0.7 * e.position_unprojected_mm
 
 
 def test_narrow_passage_offsets_lie_in_the_prior_box():
@@ -240,3 +243,32 @@ def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
         assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
     with pytest.raises(ConfigError, match="point_estimate"):
         EstimatorConfig(point_estimate="median")
+
+
+def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force_explains():
+    """A hypothesis explains a force f by a penetration |f| / k_C; the real parts do not interpenetrate.
+    Oracle: the round peg at the goal on the hole's floor, the hole hypothesised 1 mm too high."""
+    from flexasm.estimation.offline import EstimatorConfig, build_contact_model
+    from flexasm.estimation.state_space import PositionState
+    from flexasm.estimation.tactile import ContactEvaluator, project_out_of_contact
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.interface import Measurement
+    from flexasm.robot.kinematics import RobotModel
+
+    hole = parts.round_hole()
+    contact = build_contact_model(parts.round_peg(), hole, EstimatorConfig())
+    robot, q = RobotModel.iiwa14(), np.array([0.0, 0.6, 0.0, -1.2, 0.0, 1.2, 0.0])
+    H_CT = hole.frames["T"]
+    ev = ContactEvaluator(robot, np.eye(4), robot.fk(q, np.eye(4)) @ se3.inv(H_CT), PositionState(), contact)
+    J = robot.body_jacobian(q, np.eye(4))
+    k = contact.stiffness
+    x = np.array([0.3e-3, 0.0, 1e-3])  # the floor 1 mm into the peg (and 0.3 mm off-centre, within clearance)
+    assert abs(float(ev.query(x[None], q).distance[0]) - 1e-3) < 0.05e-3
+    for pressed, expect_z in ((1e-3 * k, 0.0), (0.4e-3 * k, 0.6e-3), (0.0, 1e-3)):
+        f_D = H_CT[:3, :3].T @ np.array([0.0, 0.0, pressed])  # the floor pushes D up
+        m = Measurement(0.0, q, np.zeros(7), J.T @ np.r_[f_D, 0.0, 0.0, 0.0])
+        xp = project_out_of_contact(ev, x, m)
+        assert abs(xp[2] - expect_z) < 0.05e-3, (pressed, xp)
+        # along the model's force: the floor's, tilted a little by the normals of the peg's bottom rim
+        assert np.allclose(xp[:2], x[:2], atol=0.2e-3), xp
+    assert np.array_equal(x, [0.3e-3, 0.0, 1e-3])  # the input is not changed

@@ -367,13 +367,16 @@ def experiment_sliding_workpiece(
     from rich.table import Table
 
     t = Table(title="Publication 3: mean errors during the motion phase (simulated)")
-    for col in ("peg", "motion", "propagation", "N", "position [mm]", "rotation [deg]", "lost"):
+    for col in ("peg", "motion", "propagation", "N", "position [mm]", "unprojected [mm]", "rotation [deg]", "lost"):
         t.add_column(col, justify="right")
     for c in result["cases"]:
         t.add_row(c["peg"], c["motion"], c["propagation"], str(c["n"]), f"{c['mean_position_error_mm']:.2f}",
+                  f"{c['mean_position_error_unprojected_mm']:.2f}",
                   f"{c['mean_rotation_error_deg']:.2f}", "yes" if c["lost"] else "")
     c = Console()
     c.print(t)
+    c.print("position: the estimate moved out of the penetration that explains the measured force "
+            "(unprojected: the particles' mean)")
     c.print("paper: position < 0.5 mm (velocity and constraint); round peg, rotation: velocity ~6 deg, "
             "constraint ~1 deg; pure diffusion loses the hole along its axis")
 

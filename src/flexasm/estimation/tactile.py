@@ -241,3 +241,34 @@ class ProductLikelihood:
         for f in self.factors:
             ll = ll + f.log_likelihood(X, measurement)
         return ll
+
+
+def project_out_of_contact(evaluator: ContactEvaluator, x: np.ndarray, measurement: Measurement,
+                           iterations: int = 4, tol: float = 0.02e-3) -> np.ndarray:
+    """The point estimate x moved, in position only, out of the penetration that explains the measured force.
+
+    A hypothesis explains a measured contact force f by a penetration |f| / k_C (eq. 3.18): pressed with
+    25 N at k_C = 25 kN/m the estimate sits 1 mm inside the real surface (measured on the sliding hole:
+    a mean error of (0.07, -0.44, +1.11) mm, along the forces). Real parts do not interpenetrate, so the
+    estimate is moved by the deepest penetration d along the model's force direction (D's way out of C),
+    a few times for contacts on several faces, in all by at most |f_measured| / k_C: a penetration that a
+    rotation error of the estimate causes is no bias of the force (measured: the square hole turned by
+    M_r, unbounded steps overshot by 0.7 mm). The particles are not changed: the likelihood needs them.
+    """
+    x = np.array(x, dtype=float)
+    q = measurement.q
+    idx = list(getattr(evaluator.state, "position_index", (0, 1, 2)))
+    J = evaluator.body_jacobian(q)  # tau = J^T w
+    w = np.linalg.lstsq(J.T, np.asarray(measurement.tau_ext, dtype=float), rcond=None)[0]
+    budget = float(np.linalg.norm(w[:3])) / evaluator.contact.stiffness
+    for _ in range(iterations):
+        res = evaluator.query(x[None], q)
+        d, f = float(res.distance[0]), res.wrench_D[0, :3]
+        fn = float(np.linalg.norm(f))
+        step = min(d, budget)
+        if step <= tol or fn == 0.0:
+            break
+        budget -= step
+        # D out by step along f (in D) = C by -step f/|f| relative to D; in Cbar: -R_CbarD step f/|f|
+        x[idx] -= evaluator.H_CbarD(q)[:3, :3] @ (step * f / fn)
+    return x

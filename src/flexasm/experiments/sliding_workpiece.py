@@ -14,6 +14,7 @@ import time
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from flexasm.estimation.moving import ConstraintBased, VelocityBased, spatial_in
 from flexasm.estimation.offline import parts_for, robot_model_for
 from flexasm.estimation.propagation import PureDiffusion
 from flexasm.estimation.state_space import PoseState
-from flexasm.estimation.tactile import ContactEvaluator, TactileLikelihood
+from flexasm.estimation.tactile import ContactEvaluator, TactileLikelihood, project_out_of_contact
 from flexasm.geometry import parts, se3
 from flexasm.robot.recording import Recording
 
@@ -105,11 +106,23 @@ class Case:
     mean_position_error_mm: float
     mean_rotation_error_deg: float
     lost: bool
+    mean_position_error_unprojected_mm: float
+
+
+class Errors(NamedTuple):
+    position_mm: float  # of the estimate projected out of contact (`project_out_of_contact`)
+    rotation_deg: float
+    lost: bool
+    position_unprojected_mm: float  # of the particles' mean itself (Publication 3's estimate)
 
 
 def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0,
-             sigma_f: float | None = None) -> tuple[float, float, bool]:
+             sigma_f: float | None = None) -> Errors:
     """Mean position / rotation error of the estimated hole pose over the motion phase (ground truth only here).
+
+    The position is that of the particles' mean moved out of the penetration that explains the measured
+    force: at the experiment's k_C = 25 kN/m the ~25 N the peg carries put the mean 1 mm inside the hole's
+    surfaces (the unprojected error is reported beside it).
 
     mu: Coulomb friction in the likelihood (`TactileLikelihood.mu`); 0 is Publication 3's frictionless model.
     sigma_f: the contact force's magnitude fitted around k_C d (`TactileLikelihood.sigma_f`); None: k_C d.
@@ -139,7 +152,7 @@ def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0,
     t0 = float(gt_t[np.argmax(rec.ground_truth["phase"] >= 2)])  # evaluation protocol: the motion phase
     ms = rec.measurements
     H_BC_true = rec.ground_truth["H_BC"]
-    e_p, e_r = [], []
+    e_p, e_r, e_raw = [], [], []
     for k in range(0, len(ms), FILTER_EVERY):
         m = ms[k]
         if m.t < t0 - 1.0:
@@ -147,13 +160,15 @@ def evaluate(path: Path, propagation: str, n: int, seed: int, mu: float = 0.0,
         pf.step(m)
         if m.t < t0:
             continue
-        est = se3.pose_from_state(state.mean(pf.X, pf.weights))
+        x = state.mean(pf.X, pf.weights)
+        est, est_raw = se3.pose_from_state(project_out_of_contact(ev, x, m)), se3.pose_from_state(x)
         j = min(np.searchsorted(gt_t, m.t), len(gt_t) - 1)
         true = se3.inv(meta.H_BCbar) @ H_BC_true[j]
         e_p.append(1e3 * np.linalg.norm(est[:3, 3] - true[:3, 3]))
+        e_raw.append(1e3 * np.linalg.norm(est_raw[:3, 3] - true[:3, 3]))
         e_r.append(np.rad2deg(se3.rotation_distance(est[:3, :3], true[:3, :3])))
     ep, er = float(np.mean(e_p)), float(np.mean(e_r))
-    return ep, er, bool(ep > 5.0)
+    return Errors(ep, er, bool(ep > 5.0), float(np.mean(e_raw)))
 
 
 def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"), propagations=PROPAGATIONS,
@@ -172,8 +187,9 @@ def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"),
             for prop in propagations:
                 for n in n_values:
                     for rep in range(repetitions):
-                        ep, er, lost = evaluate(path, prop, n, seed=rep, mu=mu, sigma_f=sigma_f)
-                        cases.append(Case(peg, motion, prop, n, rep, ep, er, lost))
+                        e = evaluate(path, prop, n, seed=rep, mu=mu, sigma_f=sigma_f)
+                        cases.append(Case(peg, motion, prop, n, rep, e.position_mm, e.rotation_deg, e.lost,
+                                          e.position_unprojected_mm))
     summary = {}
     for c in cases:
         key = (c.peg, c.motion, c.propagation, c.n)
@@ -181,6 +197,7 @@ def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"),
     rows = [{"peg": k[0], "motion": k[1], "propagation": k[2], "n": k[3],
              "mean_position_error_mm": float(np.mean([c.mean_position_error_mm for c in v])),
              "mean_rotation_error_deg": float(np.mean([c.mean_rotation_error_deg for c in v])),
+             "mean_position_error_unprojected_mm": float(np.mean([c.mean_position_error_unprojected_mm for c in v])),
              "lost": bool(np.mean([c.lost for c in v]) > 0.5)} for k, v in summary.items()]
     return {"simulated": True, "mu": mu, "sigma_f": sigma_f, "cases": rows, "runs": [asdict(c) for c in cases], "paper": PAPER,
             "wall_s": time.perf_counter() - t_start}
