@@ -181,3 +181,34 @@ def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
         assert err < 3e-3
     else:
         assert err > 40e-3
+
+
+def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
+    """Without touch the bridge test's contact states are no evidence: it would put the hole wherever the
+    peg fits (measured: the estimate followed the peg 30 mm off). Vision alone propagates by constant
+    velocity and diffusion only; with touch the bridge test moves particles out of invalid poses."""
+    from dataclasses import replace
+
+    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.geometry import parts
+    from flexasm.robot.interface import Measurement
+    from flexasm.robot.kinematics import RobotModel
+
+    robot = RobotModel.iiwa14()
+    held, env = parts.round_peg(), parts.round_hole()
+    q = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 1.2, 0.0])
+    H_BCbar = robot.fk(q, np.eye(4)) @ se3.inv(env.frames["T"])  # the peg at the goal, in the hole
+    cam = PinholeCamera.from_fovy(_camera_pose(H_BCbar[:3, 3] + np.array([0.0, 0.0, 1.5])), 25.0, 1620, 1220)
+    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity", init_half_width=(5e-3, 5e-3, 2e-3),
+                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3)
+    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
+                                                     init_offset=(0, 0, 0)))
+    m = Measurement(0.0, q, np.zeros(7), np.zeros(7))
+    moved = {}
+    for tactile in (True, False):
+        est = Estimator.create(robot, np.eye(4), H_BCbar, contact, replace(cfg, tactile=tactile),
+                               np.random.default_rng(0), camera=cam)
+        X = est.filter.X.copy()
+        X2 = est.filter.propagation.propagate(X, m, np.random.default_rng(1))
+        moved[tactile] = np.max(np.linalg.norm((X2 - X)[:, 0::2], axis=1))
+    assert moved[True] > 1e-3 and moved[False] < 0.6e-3, moved

@@ -211,7 +211,10 @@ class Estimator:
             return np.array([s, 0.0, s, 0.0, s, 0.0])
 
         diffusion = PureDiffusion(sig(cfg.sigma_p))
-        if cfg.policy == "diffusion":
+        # Without touch the samplers' contact states are no evidence either: the bridge test puts the hole
+        # wherever the peg would fit, and a peg resting beside the hole "fits" only in a hole under it
+        # (measured, vision alone, static hole: the estimate followed the peg 30 mm off, the arm chasing it).
+        if cfg.policy == "diffusion" or not cfg.tactile:
             prop = diffusion
         elif cfg.policy == "gaussian":
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
