@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.robot.interface import ImpedanceCommand, RobotInterface, RobotStatus
 from flexasm.robot.kinematics import RobotModel
@@ -162,3 +163,21 @@ def test_part_friction_is_set_on_both_parts_and_checked():
     assert colliding.any() and np.all(default.geom_friction[colliding, 0] == CONTACT.friction[0])
     with pytest.raises(ConfigError, match="part_friction"):
         replace(cfg, part_friction=-1.0)
+
+
+def test_the_force_limit_ignores_a_one_step_impact_spike_but_not_a_sustained_force():
+    """Measured on a profile run: 18 N, 0 N for 15 ms, then 251 N for one 1 ms step as the edge dropped."""
+    from flexasm.sim.controller import ControllerConfig
+    from flexasm.sim.robot import ForceWatch
+
+    limit = ControllerConfig().force_limit
+    w = ForceWatch(ControllerConfig().force_limit_hz, 1e-3)
+    seen = [w.update(f) for f in [18.0] * 50 + [0.0] * 15 + [251.0] + [0.0] * 20]
+    assert max(seen) < limit
+    w = ForceWatch(ControllerConfig().force_limit_hz, 1e-3)
+    seen = [w.update(f) for f in [250.0] * 30]
+    assert seen[-1] > limit and next(i for i, f in enumerate(seen) if f > limit) < 20  # within 20 ms
+    w = ForceWatch(None, 1e-3)
+    assert w.update(251.0) == 251.0
+    with pytest.raises(ConfigError, match="force_limit_hz"):
+        ControllerConfig(force_limit_hz=0.0)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.robot.interface import ImpedanceCommand
 
@@ -28,6 +29,17 @@ class ControllerConfig:
     nullspace_stiffness: float = 10.0  # Nm/rad, posture task; flexasm's choice
     nullspace_damping: float = 2.0  # Nms/rad
     force_limit: float = 200.0  # N, contact force that stops the motion (KUKA-style collision stop)
+    # Hz, the stop watches the contact force low-passed at this cut-off (first order; None: each 1 ms
+    # physics step). A collision stop acts on filtered force estimates, and MuJoCo's stiff contacts give
+    # single-step impact spikes (measured: 251 N for 1 ms, between 18 N before and 0 N after, when the
+    # profile's edge dropped off the fixture's top face) that stopped 6 of 20 profile runs. flexasm's choice.
+    force_limit_hz: float | None = 50.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.force_limit) and self.force_limit > 0):
+            raise ConfigError("controller.force_limit", self.force_limit, "must be a finite force > 0 in N")
+        if self.force_limit_hz is not None and not (np.isfinite(self.force_limit_hz) and self.force_limit_hz > 0):
+            raise ConfigError("controller.force_limit_hz", self.force_limit_hz, "must be null or a frequency > 0 in Hz")
     inertia_update_every: int = 10  # physics steps between task-inertia updates
 
 

@@ -50,6 +50,18 @@ class GroundTruth:
     contact_force: float  # N, |f| of wrench_D
 
 
+class ForceWatch:
+    """The contact force a collision stop watches: first-order low-pass at `hz` (None: unfiltered)."""
+
+    def __init__(self, hz: float | None, dt: float):
+        self.a = 1.0 if hz is None else 1.0 - float(np.exp(-2.0 * np.pi * hz * dt))
+        self.f = 0.0
+
+    def update(self, f: float) -> float:
+        self.f += self.a * (f - self.f)
+        return self.f
+
+
 class SimRobot:
     """Implements `flexasm.robot.interface.RobotInterface` on a `Workcell`."""
 
@@ -71,6 +83,7 @@ class SimRobot:
         self._sample_period = 1.0 / self.sensor.rate_hz
         self._next_sample = 0.0
         self._tau_lp: np.ndarray | None = None
+        self._force_watch = ForceWatch(cfg.controller.force_limit_hz, self.m.opt.timestep)
         self._qfrc = np.zeros(self.m.nv)
         self._held_root = self.m.body_rootid[workcell.held_body]
         self.max_contact_force = 0.0
@@ -126,8 +139,10 @@ class SimRobot:
         tau_true, w_D = self._external_torque()
         f = float(np.linalg.norm(w_D[:3]))
         self.max_contact_force = max(self.max_contact_force, f)
-        if f > wc.cfg.controller.force_limit and self._status is RobotStatus.OK:
-            self._stop(RobotStatus.FORCE_LIMIT, f"contact force {f:.0f} N beyond {wc.cfg.controller.force_limit:.0f} N")
+        f_watched = self._force_watch.update(f)
+        if f_watched > wc.cfg.controller.force_limit and self._status is RobotStatus.OK:
+            self._stop(RobotStatus.FORCE_LIMIT,
+                       f"contact force {f_watched:.0f} N beyond {wc.cfg.controller.force_limit:.0f} N")
         if self.sensor.lowpass_hz is not None:
             a = 1.0 - np.exp(-2.0 * np.pi * self.sensor.lowpass_hz * m.opt.timestep)
             self._tau_lp = tau_true.copy() if self._tau_lp is None else self._tau_lp + a * (tau_true - self._tau_lp)
