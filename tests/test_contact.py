@@ -530,3 +530,23 @@ def test_open_meshes_refused_or_repaired(tmp_path, caplog):
         vm = VoxelMap.from_mesh(holed, 1 * MM, cache=False)
     assert "repaired" in caplog.text and vm.watertight
     assert vm.distance(np.zeros((1, 3)))[0] == pytest.approx(0.01, abs=1e-6)
+
+
+def test_edge_points_find_an_edge_contact_the_surface_sampling_misses(slab):
+    """A box standing on one edge (turned 45 deg about x), the edge 0.5 mm into the block's top: the surface
+    sampling at 3 mm sees one face's points near the edge (force along that face's normal, 45 deg off the
+    block's), the edge points (0.5 mm) see the edge (depth and the force of the block's top)."""
+    box = trimesh.creation.box((0.02, 0.02, 0.02))
+    box.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 4, [1, 0, 0]))
+    box.apply_translation([0.0, 0.0, -box.bounds[0][2]])  # the lowest edge at z = 0 in D
+    H = translation(0.0, 0.0, -0.5 * MM)
+    plain = ContactModel(slab, PointShell.from_mesh(box, 3 * MM)).query(H)
+    edged_shell = PointShell.from_mesh(box, 3 * MM, edge_spacing=0.5 * MM)
+    edged = ContactModel(slab, edged_shell).query(H)
+    assert angle_deg(plain.wrench_D[:3], [0, 0, 1]) > 30.0
+    assert abs(edged.distance - 0.5 * MM) < 0.1 * MM
+    assert angle_deg(edged.wrench_D[:3], [0, 0, 1]) < 10.0
+    n_edge = len(edged_shell.points) - len(PointShell.from_mesh(box, 3 * MM).points)
+    assert n_edge == 12 * 40  # 12 edges of 20 mm, one point per 0.5 mm
+    with pytest.raises(ConfigError, match="edge_spacing"):
+        PointShell.from_mesh(box, 3 * MM, edge_spacing=0.0)

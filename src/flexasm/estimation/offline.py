@@ -71,6 +71,9 @@ class EstimatorConfig:
     stiffness: float = 4.0e5
     voxel_size: float = 1.0e-3  # m (Publication 2)
     point_spacing: float | None = None  # m; None: the contact model's default for the part
+    # m: also points this far apart along the held part's sharp edges (`PointShell.from_mesh`); None: the
+    # papers' surface sampling alone
+    edge_spacing: float | None = None
     init: Literal["uniform", "gaussian"] = "uniform"  # initial distribution (Pub. 5 Table I uses both)
     init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
@@ -96,6 +99,10 @@ class EstimatorConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
             raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
+        for name in ("point_spacing", "edge_spacing"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be null or a finite length > 0 in m")
         if self.point_estimate not in ("mean", "mode"):
             raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
         if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
@@ -174,7 +181,8 @@ def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     from flexasm.contact import ContactModel, PointShell, VoxelMap
 
     vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
-    ps = PointShell.from_part(held) if cfg.point_spacing is None else PointShell.from_part(held, spacing=cfg.point_spacing)
+    ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}),
+                              edge_spacing=cfg.edge_spacing)
     return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t)
 
 
