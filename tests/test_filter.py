@@ -127,6 +127,30 @@ def test_constant_velocity_filter_matches_the_kalman_filter():
     assert np.allclose(var, np.diag(kf.P), rtol=0.25)
 
 
+def test_constant_velocity_noise_with_a_period_wanders_as_fast_per_second_at_any_filter_rate():
+    """Oracle: a random walk of step variance sigma^2 T / period has variance sigma^2 t / period after t
+    seconds, at 5 Hz (Publication 4's rate) as at 33 Hz; without a period the 33 Hz walk is 6.6 times wider."""
+    from flexasm.estimation.propagation import ConstantVelocity
+
+    sig = np.array([0.0, 1e-4, 0.0, 1e-4, 0.0, 0.0])
+    n, t_end = 20_000, 2.0
+    var = {}
+    for rate in (5.0, 33.0):
+        for period in (0.2, None):
+            cv = ConstantVelocity(sig, dt_default=1.0 / rate, period=period)
+            rng = np.random.default_rng(2)
+            X = np.zeros((n, 6))
+            for k in range(int(round(t_end * rate)) + 1):
+                X = cv.propagate(X, Measurement(t=k / rate, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
+            var[rate, period] = X[:, 1].var()
+    expected = sig[1] ** 2 * t_end / 0.2  # the first step (dt_default) adds one more step's share
+    assert var[5.0, 0.2] == pytest.approx(expected * 11 / 10, rel=0.05)
+    assert var[33.0, 0.2] == pytest.approx(expected * 67 / 66, rel=0.05)
+    assert var[33.0, None] / var[5.0, None] == pytest.approx(67 / 11, rel=0.05)
+    with pytest.raises(ConfigError, match="period"):
+        ConstantVelocity(sig, period=0.0)
+
+
 def test_an_update_no_particle_explains_is_rejected_and_counted():
     class Impossible:
         def log_likelihood(self, X, m):
@@ -154,3 +178,46 @@ def test_contact_gated_search_runs_only_while_a_contact_is_felt():
         assert np.array_equal(out, expect.propagate(X, m, np.random.default_rng(3)))
     with pytest.raises(ConfigError, match="tau_contact"):
         ContactGated(search, free, tau_contact=0.0)
+
+
+class SharpLikelihood:
+    """y = x_0 + v, v ~ N(0, r^2), and x_1 > 0 a hard constraint (log 0 elsewhere)."""
+
+    def __init__(self, r):
+        self.r = r
+
+    def log_likelihood(self, X, m):
+        ll = -0.5 * ((m.tau_ext[0] - X[:, 0]) / self.r) ** 2
+        return np.where(X[:, 1] > 0, ll, -np.inf)
+
+
+def test_tempered_update_is_the_update_with_the_noise_scaled_by_one_over_beta():
+    """Oracle: a Gaussian likelihood raised to beta is a Gaussian of variance r^2 / beta, so the tempered
+    posterior of a N(0, 1) prior is the Kalman update with that variance; the ESS stays at the floor and the
+    hard constraint stays hard."""
+    rng = np.random.default_rng(5)
+    n, r, y = 20_000, 0.002, 0.3
+    X0 = gaussian(n, [0.0, 0.0], [1.0, 1.0], rng)
+    m = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.array([y]))
+    still = PureDiffusion(np.array([1e-12, 1e-12]))
+    plain = ParticleFilter(X0.copy(), still, SharpLikelihood(r), rng)
+    d = plain.step(m)
+    assert d.tempering == 1.0 and d.ess < 60  # a 0.002 wide peak in a unit-variance cloud: ~n r sqrt(2 pi) / 2
+    tempered = ParticleFilter(X0.copy(), still, SharpLikelihood(r), rng, ess_threshold=0.0, ess_floor=0.1)
+    d = tempered.step(m)
+    feasible = np.sum(X0[:, 1] > 0)
+    assert 0.0 < d.tempering < 0.01
+    assert d.ess == pytest.approx(0.1 * feasible, rel=0.01)
+    w = tempered.weights
+    assert np.all(w[X0[:, 1] <= 0] == 0)  # the hard constraint
+    var = r**2 / d.tempering
+    k = 1.0 / (1.0 + var)  # Kalman gain, prior variance 1
+    mean = w @ X0[:, 0]
+    sd_post = np.sqrt(1.0 - k)
+    assert mean == pytest.approx(k * y, abs=5 * sd_post / np.sqrt(d.ess))
+    assert w @ (X0[:, 0] - mean) ** 2 == pytest.approx(1.0 - k, rel=0.1)
+    # an update the cloud can represent is not changed
+    mild = ParticleFilter(X0.copy(), still, SharpLikelihood(1.0), rng, ess_floor=0.1)
+    assert mild.step(m).tempering == 1.0
+    with pytest.raises(ConfigError, match="ess_floor"):
+        ParticleFilter(X0.copy(), still, SharpLikelihood(1.0), rng, ess_floor=1.5)

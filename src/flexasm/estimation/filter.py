@@ -34,6 +34,37 @@ def systematic_resample(log_w: np.ndarray, rng: np.random.Generator) -> np.ndarr
     return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
 
 
+def ess_of(log_w: np.ndarray) -> float:
+    """Effective sample size 1 / sum w^2 of (unnormalised) log-weights; 0 when every weight is zero."""
+    m = np.max(log_w)
+    if not np.isfinite(m):
+        return 0.0
+    w = np.exp(log_w - m)
+    return float(np.sum(w) ** 2 / np.sum(w * w))
+
+
+def tempering_exponent(log_w: np.ndarray, ll: np.ndarray, floor: float, iterations: int = 30) -> float:
+    """The largest beta in (0, 1] whose update log_w + beta ll keeps an ESS of at least `floor` times the ESS
+    that the hard constraints alone leave (the particles whose ll is -inf stay excluded whatever beta is).
+
+    Bisection: the ESS falls monotonically with beta for the log-likelihoods met here (not for every set of
+    weights, so the result is the bracket's lower end, which satisfies the floor).
+    """
+    hard = np.where(np.isfinite(ll), 0.0, -np.inf)
+    soft = np.where(np.isfinite(ll), ll, 0.0)
+    target = floor * ess_of(log_w + hard)
+    if ess_of(log_w + hard + soft) >= target:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if ess_of(log_w + hard + mid * soft) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
+
+
 def normalise(log_w: np.ndarray) -> np.ndarray:
     """Log-weights that sum (in linear space) to one; -inf everywhere is an error."""
     m = np.max(log_w)
@@ -49,6 +80,7 @@ class StepDiagnostics:
     spread: np.ndarray  # (d,) weighted standard deviation per state variable
     max_log_likelihood: float
     resampled: bool
+    tempering: float = 1.0  # the exponent the likelihood was raised to (`ParticleFilter.ess_floor`)
 
 
 @dataclass
@@ -60,6 +92,14 @@ class ParticleFilter:
     likelihood: Likelihood
     rng: np.random.Generator
     ess_threshold: float = 1.0  # resample when ESS < threshold * N; 1.0: every step (the dissertation's choice)
+    # Adaptive tempering (not in the dissertation): an update that would leave an ESS below ess_floor * N
+    # uses the likelihood raised to the largest power beta < 1 that keeps it there. The likelihood counts the
+    # measurements of one standing contact, 1 ms apart, as independent and the contact model as exact, so a
+    # single step can be sharper than N particles can represent: at the moving hole's first touch the true
+    # pose scores -17.9 (the 3 mm point shell misses the edge in contact by 0.4 mm), the few particles in a
+    # 0.03 mm shell of the right penetration score 0 and the ESS fell from ~200 to 1, after which the cloud's
+    # spread across the face (what the touch did not observe) was gone. None: the dissertation's update.
+    ess_floor: float | None = None
     log_w: np.ndarray = field(default=None)
     n_skipped: int = 0  # measurements skipped because they were not finite
     n_collapsed: int = 0  # updates rejected because no particle could explain the measurement
@@ -71,6 +111,8 @@ class ParticleFilter:
             raise ConfigError("particles", self.X.shape, "need an (N, d) array with N >= 1")
         if not 0.0 <= self.ess_threshold <= 1.0:
             raise ConfigError("ess_threshold", self.ess_threshold, "must lie in [0, 1]")
+        if self.ess_floor is not None and not 0.0 < self.ess_floor < 1.0:
+            raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
         if self.log_w is None:
             self.log_w = np.full(len(self.X), -np.log(len(self.X)))
 
@@ -97,6 +139,10 @@ class ParticleFilter:
             self.X = X_prev
             self.n_collapsed += 1
             return None
+        max_ll = float(np.max(ll))
+        beta = 1.0 if self.ess_floor is None else tempering_exponent(self.log_w, ll, self.ess_floor)
+        if beta < 1.0:
+            ll = np.where(np.isfinite(ll), beta * ll, -np.inf)
         self.log_w = normalise(self.log_w + ll)
         w = np.exp(self.log_w)
         ess = 1.0 / np.sum(w * w)
@@ -107,7 +153,7 @@ class ParticleFilter:
             idx = systematic_resample(self.log_w, self.rng)
             self.X = self.X[idx]
             self.log_w = np.full(self.n, -np.log(self.n))
-        d = StepDiagnostics(measurement.t, float(ess), spread, float(np.max(ll)), resample)
+        d = StepDiagnostics(measurement.t, float(ess), spread, max_ll, resample, beta)
         self.history.append(d)
         return d
 

@@ -53,6 +53,9 @@ class EstimatorConfig:
     search_tau: float | None = None
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
+    # s: the step period sigma_v is given for (`ConstantVelocity.period`); Publication 4's filter stepped at its
+    # 5 Hz command rate. None: per step of flexasm's filter (every measurement, 33 Hz).
+    sigma_v_period: float | None = 0.2
     tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
@@ -78,6 +81,7 @@ class EstimatorConfig:
     init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
+    ess_floor: float | None = None  # `ParticleFilter.ess_floor` (adaptive tempering); None: the papers' update
     # The point estimate the skills steer by (`Estimator.point`): "mean", the papers' weighted mean; or
     # "mode", the mean of the particles within mode_radius of the densest one, which for a cloud of
     # several modes (a ring of hole positions around a peg resting on the face; mirror-image contacts)
@@ -109,6 +113,10 @@ class EstimatorConfig:
             raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
         if self.occlusion_rule not in ("particle", "detection"):
             raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
+        if self.sigma_v_period is not None and not (np.isfinite(self.sigma_v_period) and self.sigma_v_period > 0):
+            raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
+        if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
+            raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
         if not 0.0 <= self.reset_share <= 1.0:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
@@ -233,7 +241,8 @@ class Estimator:
         if cfg.force_projection:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
-            prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0])), prop))
+            prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
+                                           period=cfg.sigma_v_period), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
         if not cfg.tactile:
@@ -269,7 +278,7 @@ class Estimator:
         if cfg.state != "constant-velocity":
             exclusions = ExcludedRegions(state)
             lik = ProductLikelihood((*lik.factors, exclusions) if isinstance(lik, ProductLikelihood) else (lik, exclusions))
-        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold)
+        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor)
         return cls(pf, ev, cfg, exclusions)
 
     def mean(self) -> np.ndarray:

@@ -107,13 +107,22 @@ class ConstantVelocity:
     The noise is a random change of velocity applied at the end of each period
     (Publication 4: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0)). T is the time
     since the previous measurement, taken from the measurements' time stamps.
+
+    `period`: the step period sigma is given for. Publication 4's filter stepped with its 5 Hz command
+    rate, flexasm's with every 33 Hz measurement; the same sigma per step would let the velocity wander
+    sqrt(6.6) = 2.6 times as fast per second. With a period the noise of a step of length T is
+    sigma sqrt(T / period): a random walk whose spread per second does not depend on the filter's rate.
+    None: sigma per step, whatever its length.
     """
 
     sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
     dt_default: float = 1.0 / 33.0  # s, used for the first step
+    period: float | None = None  # s
 
     def __post_init__(self):
         self.sigma = _sigma(self.sigma, 6, "sigma_x")
+        if self.period is not None and not (np.isfinite(self.period) and self.period > 0):
+            raise ConfigError("period", self.period, "must be null or a finite time > 0 in s")
         self._t_prev: float | None = None
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
@@ -124,7 +133,8 @@ class ConstantVelocity:
         self._t_prev = t
         out = X.copy()
         out[:, 0::2] += dt * X[:, 1::2]
-        return out + rng.standard_normal(X.shape) * self.sigma
+        scale = 1.0 if self.period is None else np.sqrt(dt / self.period)
+        return out + rng.standard_normal(X.shape) * (self.sigma * scale)
 
 
 @dataclass
