@@ -68,7 +68,8 @@ def test_wrong_joint_count_is_refused(recording, tmp_path):
         run_offline(Recording.load(out), EstimatorConfig(n=10))
 
 
-@pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic")])
+@pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic"),
+                                          ("ess_floor", 1.0), ("ess_floor", 0.0), ("sigma_v_period", -0.2)])
 def test_impossible_estimator_settings(field, value):
     with pytest.raises(ConfigError, match=field if field != "n" else "N"):
         EstimatorConfig(**{field: value})

@@ -53,9 +53,12 @@ class EstimatorConfig:
     search_tau: float | None = None
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
-    # s: the step period sigma_v is given for (`ConstantVelocity.period`); Publication 4's filter stepped at its
-    # 5 Hz command rate. None: per step of flexasm's filter (every measurement, 33 Hz).
-    sigma_v_period: float | None = 0.2
+    # s: the step period sigma_v is given for (`ConstantVelocity.period`), e.g. 0.2 s, Publication 4's 5 Hz
+    # filter. None: per step of flexasm's filter (every measurement, 33 Hz), which lets the velocity wander 2.6
+    # times as fast per second. Kept None: with 0.2 s the estimate of the carried hole reached 0.8 of its
+    # 2 mm/s only after 9 s and lagged it by 9 mm at the first touch (square pair, lockstep: failed; per step:
+    # tracked, succeeded).
+    sigma_v_period: float | None = None
     tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)

@@ -79,8 +79,10 @@ class Uncertainty:
 # Publication 5: N = 320 samples, the bridge test, the rest as Publication 2; and Coulomb friction in
 # the likelihood with the parts' coefficient (0.3, aluminium on aluminium), which the papers lack: it
 # halves the torque residual at the true pose of the profile in its fixture (median 5.9 -> 2.8 Nm) and
-# cuts it from 6.5 to 0.6 Nm for a peg dragged over a face (tests/test_contact_force.py).
-PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3)
+# cuts it from 6.5 to 0.6 Nm for a peg dragged over a face (tests/test_contact_force.py). And adaptive
+# tempering with an ESS floor of 0.3 N (`ParticleFilter.ess_floor`, not in the papers): profile grid 15/20
+# and 16/20 against 62.5 % (75/120) without; moving hole --quick 3/9 against 2/9.
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3)
 
 
 @dataclass(frozen=True)
