@@ -180,6 +180,34 @@ def test_contact_gated_search_runs_only_while_a_contact_is_felt():
         ContactGated(search, free, tau_contact=0.0)
 
 
+def test_search_rate_searches_each_particle_as_often_per_second_at_any_filter_rate():
+    """A share T / period of the particles gets the search at each step of length T (a binomial count),
+    all of them once T reaches the period; the rest only the diffusion."""
+    from flexasm.estimation.propagation import SearchRate
+
+    class Mark:  # the "search": moves a particle by exactly 1 along x
+        def propagate(self, X, m, rng):
+            return X + np.array([1.0, 0.0, 0.0])
+
+    free = PureDiffusion(np.zeros(3))
+    rate = SearchRate(Mark(), free, period=0.2)
+    X = np.zeros((20_000, 3))
+    rng = np.random.default_rng(4)
+    counts = []
+    for k in range(34):  # 33 Hz for 1 s: the first step has no predecessor and searches all
+        out = rate.propagate(X, Measurement(t=k / 33.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
+        counts.append(int(np.sum(out[:, 0] == 1.0)))
+        assert np.all((out[:, 0] == 0.0) | (out[:, 0] == 1.0))
+    assert counts[0] == len(X)
+    share = (1 / 33.0) / 0.2
+    sd = np.sqrt(len(X) * share * (1 - share))
+    assert all(abs(c - len(X) * share) < 5 * sd for c in counts[1:])
+    out = rate.propagate(X, Measurement(t=2.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
+    assert np.all(out[:, 0] == 1.0)  # a step longer than the period: every particle searched
+    with pytest.raises(ConfigError, match="search_period"):
+        SearchRate(Mark(), free, period=0.0)
+
+
 class SharpLikelihood:
     """y = x_0 + v, v ~ N(0, r^2), and x_1 > 0 a hard constraint (log 0 elsewhere)."""
 

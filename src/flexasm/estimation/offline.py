@@ -16,7 +16,7 @@ from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ContactGated, ForceProjection,
-                                           GaussianSampler, PureDiffusion)
+                                           GaussianSampler, PureDiffusion, SearchRate)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
                                        TactileLikelihood)
@@ -51,6 +51,9 @@ class EstimatorConfig:
     # Nm: the search sampler runs only while |tau_ext| reaches this (`propagation.ContactGated`); None:
     # at every step (the papers).
     search_tau: float | None = None
+    # s: each particle gets the search sampler 1 / search_period times a second (`propagation.SearchRate`),
+    # the diffusion otherwise; None: at every step (the papers).
+    search_period: float | None = None
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
     # s: the step period sigma_v is given for (`ConstantVelocity.period`), e.g. 0.2 s, Publication 4's 5 Hz
@@ -116,6 +119,8 @@ class EstimatorConfig:
             raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
         if self.occlusion_rule not in ("particle", "detection"):
             raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
+        if self.search_period is not None and not (np.isfinite(self.search_period) and self.search_period > 0):
+            raise ConfigError("search_period", self.search_period, "must be null or a finite time > 0 in s")
         if self.sigma_v_period is not None and not (np.isfinite(self.sigma_v_period) and self.sigma_v_period > 0):
             raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
@@ -241,6 +246,8 @@ class Estimator:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
         if cfg.search_tau is not None and cfg.policy != "diffusion":
             prop = ContactGated(prop, diffusion, cfg.search_tau)
+        if cfg.search_period is not None and cfg.policy != "diffusion" and cfg.tactile:
+            prop = SearchRate(prop, diffusion, cfg.search_period)
         if cfg.force_projection:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler

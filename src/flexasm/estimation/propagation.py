@@ -211,3 +211,37 @@ class ContactGated:
         if np.linalg.norm(measurement.tau_ext) < self.tau_contact:
             return self.free.propagate(X, measurement, rng)
         return self.search.propagate(X, measurement, rng)
+
+
+@dataclass
+class SearchRate:
+    """The search sampler for a random share min(1, T / period) of the particles at each step of length T,
+    `free` (the diffusion) for the rest: each particle is searched `1 / period` times a second on average,
+    however often the filter runs.
+
+    Not in the papers. Publication 4's filter ran the bridge test at its 5 Hz command rate; flexasm's runs at
+    every 33 Hz measurement, so the search's moves (up to half of a 6 mm draw) can carry a particle 6.6 times
+    as far per second, ahead of a peg that slides over a face and kills every hypothesis under it.
+    """
+
+    search: object  # GaussianSampler or BridgeTest
+    free: object  # the propagation without search (the diffusion)
+    period: float = 0.2  # s, Publication 4's step at 5 Hz
+
+    def __post_init__(self):
+        if not (np.isfinite(self.period) and self.period > 0):
+            raise ConfigError("search_period", self.period, "must be a finite time > 0 in s")
+        self._t_prev: float | None = None
+
+    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
+        t = measurement.t
+        dt = self.period if self._t_prev is None else max(t - self._t_prev, 0.0)
+        self._t_prev = t
+        share = min(1.0, dt / self.period)
+        if share >= 1.0:
+            return self.search.propagate(X, measurement, rng)
+        out = self.free.propagate(X, measurement, rng)
+        pick = np.flatnonzero(rng.random(len(X)) < share)
+        if pick.size:
+            out[pick] = self.search.propagate(X[pick], measurement, rng)
+        return out
