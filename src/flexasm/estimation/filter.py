@@ -94,7 +94,7 @@ class ParticleFilter:
     ess_threshold: float = 1.0  # resample when ESS < threshold * N; 1.0: every step (the dissertation's choice)
     # Adaptive tempering (not in the dissertation): an update that would leave an ESS below ess_floor * N
     # uses the likelihood raised to the largest power beta < 1 that keeps it there. The likelihood counts the
-    # measurements of one standing contact, 1 ms apart, as independent and the contact model as exact, so a
+    # measurements of one standing contact, 33 a second, as independent and the contact model as exact, so a
     # single step can be sharper than N particles can represent: at the moving hole's first touch the true
     # pose scores -17.9 (the 3 mm point shell misses the edge in contact by 0.4 mm), the few particles in a
     # 0.03 mm shell of the right penetration score 0 and the ESS fell from ~200 to 1, after which the cloud's
