@@ -189,3 +189,25 @@ def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows(
     assert not check.passed and abs(check.moved - 3.3e-3) < 1e-9
     with pytest.raises(ConfigError, match="verify_lateral"):
         InsertConfig(verify_lateral=-1.0)
+
+
+def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks():
+    from flexasm.geometry import se3
+    from flexasm.skills.insert import _LateralCheck
+
+    H_BC = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.1]))
+    R_tilt = se3.euler_zyx_to_matrix(np.array([[0.0, 0.01, 0.0]]))[0]
+    H_CD = se3.make_pose(R_tilt, np.array([0.4e-3, -0.3e-3, -0.06]))  # measured: tilted, off the command
+    H_press = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))  # the command aimed at the measured depth
+    check = _LateralCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3)
+    target = se3.inv(H_BC) @ check.target(2.7, H_BC)
+    assert np.allclose(target[:3, :3], R_tilt) and np.allclose(target[:2, 3], H_CD[:2, 3])  # no side load, no moment
+    assert np.isclose(target[2, 3], -0.07)  # `press` below the measured depth
+    check.observe(2.2, se3.make_pose(R_tilt, H_CD[:3, 3] - [0.0, 0.0, 5e-3]))  # the way back: not counted
+    assert not check.sank and check.passed
+    check.observe(2.7, se3.make_pose(R_tilt, H_CD[:3, 3] - [0.0, 0.0, 0.4e-3]))  # at the bottom: pressed a little
+    assert not check.sank and check.passed
+    check.observe(2.9, se3.make_pose(R_tilt, H_CD[:3, 3] - [0.0, 0.0, 1.5e-3]))  # it went on down: not the bottom
+    assert check.sank and not check.passed and np.isclose(check.deepest, 1.5e-3)
+    with pytest.raises(ConfigError, match="verify_sink"):
+        InsertConfig(verify_sink=0.0)

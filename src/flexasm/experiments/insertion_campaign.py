@@ -176,7 +176,7 @@ def run_case(c: Case) -> dict:
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
-            "retries": run.details.get("retries", 0)}
+            "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0)}
 
 
 def _init_worker(threads: int) -> None:

@@ -130,6 +130,13 @@ class InsertConfig:
     # 0.93 mm in the profile fixture, a real success failed a 1 mm one-way bound). None: no check (papers).
     verify_lateral: float | None = 2e-3  # m
     verify_s: float = 0.5
+    # ... and that it is at the bottom: the last press holds the measured orientation and lateral position
+    # (no side load, no tilting moment), `overshoot` below it; a part that sinks more than verify_sink was
+    # not at the bottom (measured: the profile, locally guided, hung 5.6 mm above the fixture's floor, where
+    # the estimate put the floor: the walls' friction while it slid in, which the frictionless contact model
+    # can only explain by a floor, had dragged the estimate up, and the locally guided step aims at the
+    # estimated goal itself, so nothing pressed deeper). Then the particles are spread again and it goes on.
+    verify_sink: float = 1.0e-3  # m
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
     # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
@@ -154,8 +161,10 @@ class InsertConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if self.verify_lateral is not None and not (np.isfinite(self.verify_lateral) and self.verify_lateral > 0):
             raise ConfigError("verify_lateral", self.verify_lateral, "must be null or a finite length > 0 in m")
-        if not (np.isfinite(self.verify_s) and self.verify_s > 0):
-            raise ConfigError("verify_s", self.verify_s, "must be a finite number > 0")
+        for name in ("verify_s", "verify_sink"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
         if not (isinstance(self.retries, int) and self.retries >= 0):
             raise ConfigError("retries", self.retries, "must be an integer >= 0")
         if not 0.0 <= self.retry_keep <= 1.0:
@@ -194,10 +203,14 @@ class _LateralCheck:
     step: float
     dwell_s: float
     H_BC0: np.ndarray  # the estimated hole at the start
+    sink: float = np.inf  # m, the depth the last press may add: more and the part was not at the bottom
+    press: float = 0.0  # m, the last press's set-point at least this far below the measured depth
     lo: np.ndarray = field(default_factory=lambda: np.zeros(2))  # m, measured x, y range, relative to H_CD0
     hi: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    deepest: float = 0.0  # m, how far below H_CD0 the last press took the part
 
-    # Phase k < 4 pushes along PUSHES[k] (C's +x, -x, +y, -y) at the measured depth; 4: back; 5: pressed again.
+    # Phase k < 4 pushes along PUSHES[k] (C's +x, -x, +y, -y) at the measured depth; 4: back; 5: pressed again,
+    # at the measured pose (orientation, x, y) so that neither a side load nor a moment holds a jammed part.
     PUSHES = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
 
     def _phase(self, t: float) -> int:
@@ -206,7 +219,9 @@ class _LateralCheck:
     def target(self, t: float, H_BC_hat: np.ndarray) -> np.ndarray:
         k = self._phase(t)
         if k >= 5:
-            return H_BC_hat @ self.H_Cpress
+            H = self.H_CD0.copy()
+            H[2, 3] = min(self.H_Cpress[2, 3], self.H_CD0[2, 3] - self.press)
+            return H_BC_hat @ H
         H = self.H_Cpress.copy()
         H[2, 3] = self.H_CD0[2, 3]  # no press: friction would hold the part where a push left it
         if k < 4:
@@ -214,9 +229,12 @@ class _LateralCheck:
         return H_BC_hat @ H
 
     def observe(self, t: float, H_CD: np.ndarray) -> None:
-        if self._phase(t) < 4:
+        k = self._phase(t)
+        if k < 4:
             d = H_CD[:2, 3] - self.H_CD0[:2, 3]
             self.lo, self.hi = np.minimum(self.lo, d), np.maximum(self.hi, d)
+        elif k >= 5:
+            self.deepest = max(self.deepest, float(self.H_CD0[2, 3] - H_CD[2, 3]))
 
     @property
     def moved(self) -> float:
@@ -227,8 +245,13 @@ class _LateralCheck:
         return self._phase(t) >= 6
 
     @property
+    def sank(self) -> bool:
+        """The last press took the part deeper than `sink`: it was jammed above the bottom."""
+        return self.deepest > self.sink
+
+    @property
     def passed(self) -> bool:
-        return self.moved < self.step
+        return self.moved < self.step and not self.sank
 
 
 class InsertPart(Skill):
@@ -336,7 +359,7 @@ class InsertPart(Skill):
         outcome, reason = None, ""
         retries_left, retreat_until, retreat_targets, n_retries = cfg.retries, None, [], 0
         use_camera = self.camera is not None and cfg.init_from_camera
-        check, n_failed_checks = None, 0
+        check, n_failed_checks, n_jams = None, 0, 0
         while outcome is None:
             c0 = time.perf_counter()
             if retreat_until is not None and m.t >= retreat_until and (
@@ -408,8 +431,13 @@ class InsertPart(Skill):
                 check.observe(m.t, se3.inv(H_BC_hat if exe.stall_relative else check.H_BC0) @ H_BD)
                 if check.done(m.t):
                     passed_check = check.passed
-                    if passed_check:
-                        goal_reason = f"moved {1e3 * check.moved:.2f} mm when pushed sideways at the estimated goal"
+                    if check.sank:  # in the hole but not at the bottom: the estimate's depth is wrong
+                        n_jams += 1
+                        est.respread(cfg.retry_keep, rng)
+                        best, t_best = np.inf, m.t
+                    elif passed_check:
+                        goal_reason = (f"moved {1e3 * check.moved:.2f} mm when pushed sideways at the estimated goal, "
+                                       f"{1e3 * check.deepest:.2f} mm deeper when pressed")
                     else:
                         failed_check = (f"at the estimated goal the part moved {1e3 * check.moved:.1f} mm when pushed "
                                         f"{1e3 * check.step:.0f} mm sideways: it is not in the hole")
@@ -423,7 +451,7 @@ class InsertPart(Skill):
             elif at_goal:
                 H_CB_hat = se3.inv(H_BC_hat)
                 check = _LateralCheck(m.t, H_CB_hat @ H_BD, H_CB_hat @ (tr.cmd_H_BD[-1] if tr.cmd_H_BD else H_BD),
-                                      cfg.verify_lateral, cfg.verify_s, H_BC_hat)
+                                      cfg.verify_lateral, cfg.verify_s, H_BC_hat, cfg.verify_sink, cfg.overshoot)
                 next_cmd = m.t
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
@@ -479,6 +507,7 @@ class InsertPart(Skill):
             "path_points_stalled": exe.n_stalled,
             "retries": n_retries,
             "failed_checks": n_failed_checks,
+            "jams_found": n_jams,
             "excluded_xy_mm": [] if est.exclusions is None else [(1e3 * c).round(3).tolist() for c in est.exclusions.centres],
         }
         return SkillResult(self.name, mode, timing, outcome, reason, m.t - t0, details)
