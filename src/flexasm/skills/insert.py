@@ -81,8 +81,13 @@ class Uncertainty:
 # halves the torque residual at the true pose of the profile in its fixture (median 5.9 -> 2.8 Nm) and
 # cuts it from 6.5 to 0.6 Nm for a peg dragged over a face (tests/test_contact_force.py). And adaptive
 # tempering with an ESS floor of 0.3 N (`ParticleFilter.ess_floor`, not in the papers): profile grid 15/20
-# and 16/20 against 62.5 % (75/120) without; moving hole --quick 3/9 against 2/9.
-PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3)
+# and 16/20 against 62.5 % (75/120) without; moving hole --quick 3/9 against 2/9. And the force projection
+# (`propagation.ForceProjection`, not in the papers): the 0.1 mm diffusion moves most particles off the
+# ~0.03 mm shell that explains a stiff contact, the update then falls to the tempering floor at every step
+# and the resampling drifts away the spread along what the contact does not inform; measured (session 7,
+# realtime): round peg grid 9/25 against 5/25 and 4/25, profile locally guided 18/20 against 16/20,
+# tilt-and-align 19/20 against 15-17/20, the demo's case 9/10 against 10/10.
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, force_projection=True)
 
 
 @dataclass(frozen=True)
