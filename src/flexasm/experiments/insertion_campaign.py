@@ -91,7 +91,7 @@ MOVING_HOLE_PAIRS = ("square-peg", "round-in-square", "round-peg")
 # rule judges the detection, not the particles (the paper's rule made a cloud under the peg immune to
 # the camera).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection", "force_projection": False}  # projection: not measured here
+                  "occlusion_rule": "detection"}
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
 # 3 of 9 `--quick` runs, with estimates 0.3-1.1 mm off).
 PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0}

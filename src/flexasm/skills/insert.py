@@ -86,7 +86,8 @@ class Uncertainty:
 # ~0.03 mm shell that explains a stiff contact, the update then falls to the tempering floor at every step
 # and the resampling drifts away the spread along what the contact does not inform; measured (session 7,
 # realtime): round peg grid 9/25 against 5/25 and 4/25, profile locally guided 18/20 against 16/20,
-# tilt-and-align 19/20 against 15-17/20, the demo's case 9/10 against 10/10.
+# tilt-and-align 19/20 against 15-17/20, the demo's case 9/10 against 10/10, moving hole --quick 4/9
+# against 2/9 (with Publication 4's estimator, `experiments.insertion_campaign.PUB4_ESTIMATOR`).
 PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, force_projection=True)
 
 
