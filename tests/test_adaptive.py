@@ -98,12 +98,15 @@ def test_locally_guided_step_realises_the_best_relative_pose_with_rotations():
     assert np.isclose(d_T + 0.05 * d_R, L[near].min())
 
 
-def test_locally_guided_without_neighbours_falls_back_to_the_estimate():
+def test_locally_guided_without_neighbours_steps_at_most_r_m_towards_the_estimated_goal():
     gen = LocallyGuidedGenerator(r_m=1e-3)
     H_BC_hat = T(0.6, 0.0, 0.1)
     far = np.stack([T(0.62, 0.0, 0.1)])
     H_CT = T(0, 0, -0.06)
-    assert np.allclose(gen.next_pose(H_BC_hat, far, H_CT, T(0.6, 0, 0.2)), H_BC_hat @ H_CT)
+    H_BD = T(0.6, 0, 0.2)
+    H_next = gen.next_pose(H_BC_hat, far, H_CT, H_BD)
+    assert np.allclose(H_next[:3, 3], [0.6, 0.0, 0.199])  # 1 mm down, the goal at z = 0.04 is 160 mm away
+    assert np.allclose(gen.next_pose(H_BC_hat, far, H_CT, T(0.6, 0, 0.0405)), H_BC_hat @ H_CT)  # within r_m
 
 
 @pytest.mark.parametrize("kw", [{"r_m": 0.0}, {"f": -1.0}])

@@ -37,6 +37,29 @@ def test_adaptive_tilt_and_align_inserts_the_profile_into_a_displaced_fixture():
     assert "pushed sideways" in run.reason and run.details["failed_checks"] == 0
 
 
+@pytest.mark.slow
+def test_a_stall_at_the_goal_is_checked_by_feel_and_succeeds_when_the_part_is_in():
+    """The estimate's own goal criterion cannot end this run (a spread of 1 nm): the part reaches the bottom,
+    stalls there, and the check by feel, not a retry, finds it in the hole."""
+    cfg = InsertConfig(strategy="tilt-and-align", goal_max_spread=1e-9, retries=0, timeout_s=90.0)
+    run, _, _ = run_insertion("profile-fixture", (1.5, -1.0, 0.0), cfg, Uncertainty("uniform", (3e-3, 3e-3, 3e-3)),
+                              timing=TimingMode.LOCKSTEP)
+    assert run.outcome == SkillOutcome.SUCCEEDED.value, run.reason
+    assert run.success and run.final_position_error_mm < 1.0  # the ground truth agrees
+    assert run.details["stall_checks"] >= 1 and "pushed sideways" in run.reason
+    assert run.details["retries"] == 0
+
+
+def test_the_filter_runs_at_the_configured_rate_and_the_commands_at_theirs():
+    cfg = InsertConfig(strategy="tilt-and-align", filter_rate_hz=5.0, timeout_s=3.0)
+    run, skill, _ = run_insertion("round-peg", (2.0, 0.0, 0.0), cfg, Uncertainty("uniform", (5e-3, 5e-3, 3e-3)),
+                                  timing=TimingMode.LOCKSTEP)
+    assert run.outcome == SkillOutcome.TIMEOUT.value
+    dt = np.diff(skill.trace.t)
+    assert abs(run.details["n_filter_steps"] - 3.0 * 5.0) <= 2 and np.all(dt > 0.19)  # 33 Hz measurements
+    assert abs(run.details["n_commands"] - 3.0 * cfg.command_rate_hz) <= 2
+
+
 def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
     inst = get_scenario("round-peg").build()
     robot = RobotModel.iiwa14()
@@ -45,7 +68,7 @@ def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
         InsertPart(fat, inst.workcell.env, robot, inst.H_BCbar, Uncertainty("uniform", (2e-3, 2e-3, 2e-3)),
                    inst.H_CT, InsertConfig(strategy="tilt-and-align")).check()
     ok = InsertPart(inst.workcell.held, inst.workcell.env, robot, inst.H_BCbar,
-                    Uncertainty("uniform", (20e-3, 20e-3, 5e-3)), inst.H_CT, InsertConfig(strategy="tilt-and-align"))
+                    Uncertainty("uniform", (25e-3, 25e-3, 5e-3)), inst.H_CT, InsertConfig(strategy="tilt-and-align"))
     with pytest.raises(ConfigError, match="uncertainty.position.*tilt-and-align"):
         ok.check()
 
@@ -139,7 +162,7 @@ def test_campaign_records_a_refused_case_and_goes_on():
     from flexasm.experiments.insertion_campaign import Case, run_case
 
     row = run_case(Case("round", "round-peg", (10.0, 10.0, 0.0), "tilt-and-align",
-                        ("uniform", (20e-3, 20e-3, 5e-3), (0.0, 0.0, 0.0))))
+                        ("uniform", (25e-3, 25e-3, 5e-3), (0.0, 0.0, 0.0))))
     assert row["outcome"] == "setup_failed" and not row["success"]
     assert "more than strategy 'tilt-and-align' handles" in row["reason"]
 
@@ -211,3 +234,7 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
     assert check.sank and not check.passed and np.isclose(check.deepest, 1.5e-3)
     with pytest.raises(ConfigError, match="verify_sink"):
         InsertConfig(verify_sink=0.0)
+    with pytest.raises(ConfigError, match="stall_check_within"):
+        InsertConfig(stall_check_within=-1e-3)
+    with pytest.raises(ConfigError, match="filter_rate_hz"):
+        InsertConfig(filter_rate_hz=0.0)

@@ -65,7 +65,12 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
     if "round" in which:
         g = (-20.0, -10.0, 0.0, 10.0, 20.0) if not quick else (-10.0, 10.0)
         unc = ("uniform", (20e-3, 20e-3, 5e-3), (0.0, 0.0, 0.0))
-        cases += [Case("round", "round-peg", (x, y, 0.0), strategy, unc, seed=i)
+        # Tilt-and-align from +-20 mm filters every 0.15 s (Publication 3's cycle) instead of every measurement:
+        # the 33 Hz likelihood counts one standing contact's correlated torques as independent and the cloud
+        # settles across the top face where nothing was observed. Measured (session 8, realtime): 17/25 twice
+        # against 12/25 twice at 33 Hz; locally guided at 6.67 Hz 3/25 and 4/25 against 6-9/25 (not used).
+        ovr = {"filter_rate_hz": 6.67} if strategy == "tilt-and-align" else {}
+        cases += [Case("round", "round-peg", (x, y, 0.0), strategy, unc, seed=i, overrides=ovr)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
     if "profile" in which:
         gx, gy = ((-4.0, -2.0, 0.0, 2.0, 4.0), (-3.0, -1.0, 1.0, 3.0)) if not quick else ((-2.0, 2.0), (-1.0, 1.0))
@@ -176,7 +181,8 @@ def run_case(c: Case) -> dict:
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
-            "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0)}
+            "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0),
+            "stall_checks": run.details.get("stall_checks", 0)}
 
 
 def _init_worker(threads: int) -> None:

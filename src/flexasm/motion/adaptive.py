@@ -69,11 +69,15 @@ class LocallyGuidedGenerator:
         """H_BD,k+1 = H_BD,k H_DD* with H_DD* = H_DC^ H_C*C^ H_C^D (eq. 8-9).
 
         Falls back to the estimate's own target `H_BC-hat H_CT` when no particle is near the estimate
-        (a multi-modal cloud), which is COMPUTENEXTMOTION of Alg. 6.
+        (a multi-modal cloud), which is COMPUTENEXTMOTION of Alg. 6, but at most r_m from the measured pose
+        like the local step: the goal itself lies at the hole's bottom, and a set-point there pressed the round
+        peg onto the top face with 180 N (measured; 60 mm at 3000 N/m).
         """
         H_BCs = self.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
         if H_BCs is None:
-            return H_BC_hat @ H_CT
+            H_goal = H_BC_hat @ H_CT
+            d = float(np.linalg.norm(H_goal[:3, 3] - H_BD[:3, 3]))
+            return H_goal if d <= self.r_m else se3.interpolate_pose(H_BD, H_goal, self.r_m / d)
         H_ChD = se3.inv(H_BC_hat) @ H_BD
         H_DDs = se3.inv(H_ChD) @ se3.inv(H_BCs) @ H_BC_hat @ H_ChD
         return H_BD @ H_DDs

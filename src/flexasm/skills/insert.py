@@ -96,6 +96,8 @@ class InsertConfig:
     strategy: Strategy = "tilt-and-align"
     estimator: EstimatorConfig = PUB5_ESTIMATOR
     command_rate_hz: float = 5.0  # Publications 4 and 5
+    # Filter steps per second; None: one per measurement (33 Hz here). Publication 3 filters every 0.15 s.
+    filter_rate_hz: float | None = None
     stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # Pub. 4 Table 1
     oscillation: Oscillation = field(default_factory=Oscillation)  # Pub. 4 Table 1 (Pub. 5: round peg)
     d_T_max: float = 5e-3  # m, Pub. 4 Table 1
@@ -143,6 +145,9 @@ class InsertConfig:
     # can only explain by a floor, had dragged the estimate up, and the locally guided step aims at the
     # estimated goal itself, so nothing pressed deeper). Then the particles are spread again and it goes on.
     verify_sink: float = 1.0e-3  # m
+    # A stall at the last path point (retry_after_s without progress) within this estimated distance of the
+    # goal is checked by feel too, before it counts as a failure.
+    stall_check_within: float = 5e-3  # m
     timeout_s: float = 120.0
     overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
     # Where the arm starts, relative to the first path point, in C (m). A camera needs the peg away from
@@ -161,13 +166,15 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        if self.filter_rate_hz is not None and not (np.isfinite(self.filter_rate_hz) and self.filter_rate_hz > 0):
+            raise ConfigError("filter_rate_hz", self.filter_rate_hz, "must be null or a finite rate > 0 in Hz")
         for name in ("retry_after_s", "retreat", "retreat_s", "retry_exclusion"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
         if self.verify_lateral is not None and not (np.isfinite(self.verify_lateral) and self.verify_lateral > 0):
             raise ConfigError("verify_lateral", self.verify_lateral, "must be null or a finite length > 0 in m")
-        for name in ("verify_s", "verify_sink"):
+        for name in ("verify_s", "verify_sink", "stall_check_within"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
@@ -288,8 +295,9 @@ class InsertPart(Skill):
         self.trace = InsertTrace()
 
     # Lateral uncertainty each strategy is built for: T-bar sweeps 10 mm to each side of the estimate
-    # (Publication 4, after vision); the locally guided search was shown from +-20 mm (Publication 5).
-    MAX_LATERAL = {"tilt-and-align": 10e-3, "combined": 25e-3, "locally-guided": 25e-3}
+    # (Publication 4, after vision), and with retries it finds the round peg's hole from +-20 mm (session 8:
+    # 17/25 at a 6.67 Hz filter rate); the locally guided search was shown from +-20 mm (Publication 5).
+    MAX_LATERAL = {"tilt-and-align": 20e-3, "combined": 25e-3, "locally-guided": 25e-3}
 
     def check(self) -> None:
         """Refuse, before the run, what cannot work: parts that do not fit, an uncertainty too large."""
@@ -356,7 +364,7 @@ class InsertPart(Skill):
         t0 = m.t
         if self.camera is not None and cfg.init_from_camera:
             m = self._init_from_camera(robot, est, m, rng)
-        next_cmd = t0
+        next_cmd = next_filter = t0
         steps = 0
         best, t_best = np.inf, t0
         rejected = 0
@@ -366,6 +374,7 @@ class InsertPart(Skill):
         retries_left, retreat_until, retreat_targets, n_retries = cfg.retries, None, [], 0
         use_camera = self.camera is not None and cfg.init_from_camera
         check, n_failed_checks, n_jams = None, 0, 0
+        n_stall_checks, stall_checked = 0, False  # stall_checked: this stall was checked by feel already
         while outcome is None:
             c0 = time.perf_counter()
             if retreat_until is not None and m.t >= retreat_until and (
@@ -380,10 +389,13 @@ class InsertPart(Skill):
                     est.respread(cfg.retry_keep, rng)
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                            stall_relative=exe.stall_relative)
-                retreat_until, best, t_best = None, np.inf, m.t
-            collapsed_before = est.filter.n_collapsed
-            diag = est.filter.step(m)
-            rejected = rejected + 1 if est.filter.n_collapsed > collapsed_before else 0
+                retreat_until, best, t_best, stall_checked = None, np.inf, m.t, False
+            diag = None
+            if cfg.filter_rate_hz is None or m.t + 1e-9 >= next_filter:
+                next_filter = m.t + (0.0 if cfg.filter_rate_hz is None else 1.0 / cfg.filter_rate_hz)
+                collapsed_before = est.filter.n_collapsed
+                diag = est.filter.step(m)
+                rejected = rejected + 1 if est.filter.n_collapsed > collapsed_before else 0
             H_BC_hat = est.H_BC_hat()
             H_BD = self.robot_model.fk(m.q, H_AD)
             H_BT_hat = H_BC_hat @ self.H_CT
@@ -427,7 +439,7 @@ class InsertPart(Skill):
                           "ess": diag.ess if diag else None})
             # Ending conditions, most specific first.
             if dist < best - cfg.progress_m:
-                best, t_best = dist, m.t
+                best, t_best, stall_checked = dist, m.t, False
             at_goal = (mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance
                        and rot < cfg.goal_rotation_tolerance and spread < cfg.goal_max_spread and retreat_until is None)
             goal_reason = (f"estimated goal distance {1e3 * dist:.2f} mm, {np.rad2deg(rot):.2f} deg, "
@@ -440,7 +452,7 @@ class InsertPart(Skill):
                     if check.sank:  # in the hole but not at the bottom: the estimate's depth is wrong
                         n_jams += 1
                         est.respread(cfg.retry_keep, rng)
-                        best, t_best = np.inf, m.t
+                        best, t_best, stall_checked = np.inf, m.t, False
                     elif passed_check:
                         goal_reason = (f"moved {1e3 * check.moved:.2f} mm when pushed sideways at the estimated goal, "
                                        f"{1e3 * check.deepest:.2f} mm deeper when pressed")
@@ -454,7 +466,18 @@ class InsertPart(Skill):
                 outcome, reason = SkillOutcome.ROBOT_STOPPED, robot.status.value
             elif passed_check or (at_goal and cfg.verify_lateral is None):
                 outcome, reason = SkillOutcome.SUCCEEDED, goal_reason
-            elif at_goal:
+            elif at_goal or (cfg.verify_lateral is not None and mode is not SkillMode.OBSERVE and check is None
+                             and retreat_until is None and exe.at_last_point and not stall_checked
+                             and not failed_check and dist < cfg.stall_check_within
+                             and m.t - t_best > cfg.retry_after_s):
+                # A stall near the estimated goal is checked by feel before it counts as a failure: the part may
+                # be at the bottom with the estimate beside it (measured: round peg from +-20 mm, two runs at
+                # 0.1 mm from the goal, estimates 1.1 and 2.1 mm off, ended as no_progress). Only near it: the
+                # round peg resting on the hole's rim with its chamfer passes the check too (measured: a
+                # locally guided run "succeeded" 60 mm above the goal).
+                if not at_goal:
+                    n_stall_checks += 1
+                    stall_checked = True
                 H_CB_hat = se3.inv(H_BC_hat)
                 check = _LateralCheck(m.t, H_CB_hat @ H_BD, H_CB_hat @ (tr.cmd_H_BD[-1] if tr.cmd_H_BD else H_BD),
                                       cfg.verify_lateral, cfg.verify_s, H_BC_hat, cfg.verify_sink, cfg.overshoot)
@@ -514,6 +537,7 @@ class InsertPart(Skill):
             "retries": n_retries,
             "failed_checks": n_failed_checks,
             "jams_found": n_jams,
+            "stall_checks": n_stall_checks,
             "excluded_xy_mm": [] if est.exclusions is None else [(1e3 * c).round(3).tolist() for c in est.exclusions.centres],
         }
         return SkillResult(self.name, mode, timing, outcome, reason, m.t - t0, details)
