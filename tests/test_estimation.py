@@ -114,10 +114,39 @@ def test_sliding_workpiece_smoke(tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert {c["propagation"] for c in out["cases"]} == {"velocity", "diffusion"}
+    assert {c["lift_mm"] for c in out["cases"]} == {0.0, 5.0}  # on the floor and lifted (Fig. 10's condition)
     for c in out["cases"]:
         assert c["peg"] == "round" and c["motion"] == "r" and c["n"] == 10
         assert np.isfinite(c["mean_position_error_mm"]) and np.isfinite(c["mean_rotation_error_deg"])
-        assert np.isfinite(c["mean_position_error_unprojected_mm"])
+        assert np.isfinite(c["mean_position_error_unprojected_mm"]) and np.isfinite(c["mean_axis_error_mm"])
+    names = {Path(f).name for f in out["figures"]}
+    assert {"fig7_round.png", "fig10_axis_density.png"} <= names  # fig8 needs the constraint-based model
+    assert all(Path(f).stat().st_size > 10_000 for f in out["figures"])
+
+
+def test_pure_diffusion_loses_the_hole_along_its_axis_when_no_force_acts_along_it(tmp_path):
+    """Publication 3 Fig. 10: the peg lifted off the floor, nothing observes the axis; diffusion wanders off along
+    it, the constraint-based model keeps it (the hole's z is fixed in the simulator: the truth is 0), and the
+    velocity-based one follows the peg's lift (it moves the samples with the flange)."""
+    from flexasm.experiments.sliding_workpiece import FIG10_LIFT, evaluate, record
+
+    path = record("round", "t", tmp_path / "round_t_lifted", lift=FIG10_LIFT)
+    rec = Recording.load(path)
+    lifted = rec.ground_truth["phase"] >= 2
+    assert np.max(rec.ground_truth["contact_force"][lifted]) < 25.0  # the pushing force only, no ~30 N on the floor
+    diffusion = np.median([evaluate(path, "diffusion", 316, seed=s).axis_error_mm for s in range(3)])
+    constraint = np.median([evaluate(path, "constraint", 316, seed=s).axis_error_mm for s in range(3)])
+    assert diffusion > 2.0 and diffusion > 3.0 * constraint, (diffusion, constraint)
+    assert constraint < 1.0
+    velocity = evaluate(path, "velocity", 316, seed=0).axis_error_mm
+    assert abs(velocity - 1e3 * FIG10_LIFT) < 1.5  # the samples were lifted with the peg
+
+
+def test_sliding_lift_out_of_the_hole_is_refused(tmp_path):
+    from flexasm.experiments.sliding_workpiece import record
+
+    with pytest.raises(ConfigError, match="lift"):
+        record("round", "t", tmp_path / "x", lift=0.05)
 
 
 def test_round_peg_rotation_velocity_based_drifts_constraint_based_does_not(tmp_path):

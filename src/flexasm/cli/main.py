@@ -344,6 +344,8 @@ def experiment_sliding_workpiece(
     smoke: bool = typer.Option(False, hidden=True, help="a short version for the test suite"),
     mu: float = typer.Option(0.0, min=0.0, help="Coulomb friction in the likelihood (0: the paper's frictionless model)"),
     sigma_f: Optional[float] = typer.Option(None, min=0.0, help="N: fit the contact force around k_C d (default: k_C d)"),
+    repetitions: int = typer.Option(10, min=1, help="filter runs per recording and N (Publication 3: 10)"),
+    workers: int = typer.Option(os.cpu_count() or 1, min=1, help="local processes for the evaluations"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """Publication 3 Sec. IV: tracking a hole pushed over the table (velocity-, constraint-based, diffusion)."""
@@ -351,15 +353,17 @@ def experiment_sliding_workpiece(
     from flexasm.experiments.sliding_workpiece import run_experiment
 
     if smoke:
-        grid = dict(pegs=("round",), motions=("r",), propagations=("velocity", "diffusion"), n_values=(10,), repetitions=1)
+        grid = dict(pegs=("round",), motions=("r",), propagations=("velocity", "diffusion"), n_values=(10,),
+                    repetitions=1, lifted_motions=("r",))
     elif quick:
         grid = dict(pegs=("round", "square"), motions=("t", "r"), n_values=(100,), repetitions=1)
     else:
-        grid = dict()
+        grid = dict(repetitions=repetitions)
     out.mkdir(parents=True, exist_ok=True)
     with _progress(not as_json) as prog:
         prog.add_task("sliding-workpiece", total=None, t=0.0)
-        result = run_experiment(out, log=(lambda s: err.print(s)) if not as_json else None, mu=mu, sigma_f=sigma_f, **grid)
+        result = run_experiment(out, log=(lambda s: err.print(s)) if not as_json else None, mu=mu, sigma_f=sigma_f,
+                                workers=workers, **grid)
     write_json(result, out / "result.json")
     if as_json:
         print(json.dumps({k: v for k, v in result.items() if k != "runs"}))
@@ -367,18 +371,23 @@ def experiment_sliding_workpiece(
     from rich.table import Table
 
     t = Table(title="Publication 3: mean errors during the motion phase (simulated)")
-    for col in ("peg", "motion", "propagation", "N", "position [mm]", "unprojected [mm]", "rotation [deg]", "lost"):
+    for col in ("peg", "motion", "peg lifted [mm]", "propagation", "N", "position [mm]", "unprojected [mm]",
+                "along the axis [mm]", "rotation [deg]", "lost"):
         t.add_column(col, justify="right")
     for c in result["cases"]:
-        t.add_row(c["peg"], c["motion"], c["propagation"], str(c["n"]), f"{c['mean_position_error_mm']:.2f}",
-                  f"{c['mean_position_error_unprojected_mm']:.2f}",
-                  f"{c['mean_rotation_error_deg']:.2f}", "yes" if c["lost"] else "")
+        t.add_row(c["peg"], c["motion"], f"{c['lift_mm']:g}", c["propagation"], str(c["n"]),
+                  f"{c['mean_position_error_mm']:.2f}", f"{c['mean_position_error_unprojected_mm']:.2f}",
+                  f"{c['mean_axis_error_mm']:.2f}", f"{c['mean_rotation_error_deg']:.2f}", "yes" if c["lost"] else "")
     c = Console()
     c.print(t)
     c.print("position: the estimate moved out of the penetration that explains the measured force "
             "(unprojected: the particles' mean)")
+    c.print(f"peg lifted: {result['fig10_lift_mm']:g} mm off the floor after one second on it, so no force acts "
+            "along the axis during the motion (Fig. 10's condition)")
     c.print("paper: position < 0.5 mm (velocity and constraint); round peg, rotation: velocity ~6 deg, "
             "constraint ~1 deg; pure diffusion loses the hole along its axis")
+    for f in result.get("figures", []):
+        c.print(f"figure: {f}")
 
 
 def _print_narrow_passage(result: dict, out: Path) -> None:

@@ -162,3 +162,61 @@ def insert_errors(trace, truth, H_BCbar: np.ndarray, H_CT: np.ndarray, path: Pat
     ax[1].legend(fontsize=8)
     ax[0].set_title(title)
     return _save(fig, path)
+
+
+def sliding_tracking(traces: dict, path: Path, title: str) -> Path:
+    """Publication 3 Fig. 7: estimated and true y (mm) and rotation alpha about the hole axis (deg) per motion.
+
+    traces: {motion: {propagation: trace}} with the traces of `sliding_workpiece.evaluate(trace=True)`.
+    """
+    motions = list(traces)
+    fig, axes = plt.subplots(2, len(motions), sharex="col", figsize=(4.2 * len(motions), 5.0),
+                             constrained_layout=True, squeeze=False)
+    styles = {"velocity": "--", "constraint": ":", "diffusion": "-."}
+    for c, motion in enumerate(motions):
+        for r, (j, scale, unit) in enumerate(((1, 1e3, "y [mm]"), (3, np.rad2deg(1.0), "alpha [deg]"))):
+            ax = axes[r, c]
+            truth_drawn = False
+            for prop, tr in traces[motion].items():
+                k = np.arange(len(tr["t"]))
+                if not truth_drawn:
+                    ax.plot(k, scale * tr["truth"][:, j], color="k", lw=1.4, label="ground truth")
+                    truth_drawn = True
+                ax.plot(k, scale * tr["mean"][:, j], ls=styles.get(prop, "-"), lw=1.2, label=prop)
+            ax.set_ylabel(unit)
+            if r == 0:
+                ax.set_title(f"M_{motion}")
+            else:
+                ax.set_xlabel("filter step k")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def particle_density(panels, path: Path, title: str, bins: int = 80) -> Path:
+    """Publication 3 Fig. 8 / Fig. 10: the density of one state variable of the particles over the filter steps
+    (grey), their mean (black) and the truth (green).
+
+    panels: [(label, trace, index, scale, unit)] with the traces of `sliding_workpiece.evaluate(trace=True)`.
+    """
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(9, 2.6 * len(panels)), constrained_layout=True,
+                             squeeze=False)
+    for ax, (label, tr, j, scale, unit) in zip(axes[:, 0], panels):
+        v = scale * tr["X"][:, :, j]
+        k = np.arange(len(v))
+        lo, hi = np.percentile(v, 0.5), np.percentile(v, 99.5)
+        lo, hi = min(lo, np.min(scale * tr["truth"][:, j])) - 1e-9, max(hi, np.max(scale * tr["truth"][:, j])) + 1e-9
+        edges = np.linspace(lo, hi, bins + 1)
+        H = np.stack([np.histogram(row, edges)[0] for row in v]).T.astype(float)
+        ax.imshow(np.log1p(H), origin="lower", aspect="auto", cmap="Greys",
+                  extent=[k[0] - 0.5, k[-1] + 0.5, edges[0], edges[-1]])
+        ax.plot(k, scale * tr["mean"][:, j], color="k", lw=1.2, label="estimate (mean)")
+        ax.plot(k, scale * tr["truth"][:, j], color="tab:green", ls="--", lw=1.0, label="ground truth")
+        motion_start = np.argmax(tr["phase"] >= 2)
+        ax.axvline(motion_start, color="tab:blue", lw=0.8, ls=":", label="motion starts")
+        ax.set_ylabel(unit)
+        ax.set_title(label, fontsize=9)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("filter step k")
+    fig.suptitle(title)
+    return _save(fig, path)
