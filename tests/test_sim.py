@@ -76,7 +76,7 @@ def test_force_limit_stops_the_arm_with_a_typed_status():
     assert "beyond" in robot.status_reason
 
 
-@pytest.mark.parametrize("name", ["profile-fixture", "round-peg", "square-peg", "round-in-square"])
+@pytest.mark.parametrize("name", ["profile-fixture", "round-peg", "round-peg-1mm", "square-peg", "round-in-square"])
 def test_scripted_insertion_from_the_nominal_pose(name):
     summary, trace = run_scenario(name, seed=0)
     assert summary.outcome == "completed", summary.reason

@@ -70,7 +70,7 @@ def _run(name: str, offset: list[float], seed: int, record: Optional[Path], show
 
 @sim_app.command("run")
 def sim_run(
-    scenario: str = typer.Argument(..., help="profile-fixture | round-peg | square-peg | round-in-square"),
+    scenario: str = typer.Argument(..., help="profile-fixture | round-peg | round-peg-1mm | square-peg | round-in-square"),
     offset: Optional[str] = typer.Option(None, help="true offset of the hole from its nominal pose: x,y,z mm[,a,b,g deg]"),
     seed: int = typer.Option(0, help="seed of the sensor noise"),
     record: Optional[Path] = typer.Option(None, help="write a recording (Parquet + meta.json) into this folder"),

@@ -53,6 +53,9 @@ def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
     return [replace(cases[0], overrides={**cases[0].overrides, "timeout_s": timeout_s})]
 
 
+ROUND_PUB5 = "round-peg-1mm"  # Publication 5 Table I: 79 mm, 1 mm clearance (sessions 5-8 used round-peg's 0.2 mm)
+
+
 def locally_guided_cases(strategy: str = "locally-guided", which=("round", "profile"), quick: bool = False) -> list[Case]:
     """Publication 5's grids: round peg 5 x 5 hole offsets at 10 mm in x, y (uniform 40 x 40 x 10 mm);
     profile 20 runs, Gaussian sigma = 2 mm.
@@ -70,7 +73,7 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # settles across the top face where nothing was observed. Measured (session 8, realtime): 17/25 twice
         # against 12/25 twice at 33 Hz; locally guided at 6.67 Hz 3/25 and 4/25 against 6-9/25 (not used).
         ovr = {"filter_rate_hz": 6.67} if strategy == "tilt-and-align" else {}
-        cases += [Case("round", "round-peg", (x, y, 0.0), strategy, unc, seed=i, overrides=ovr)
+        cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
     if "profile" in which:
         gx, gy = ((-4.0, -2.0, 0.0, 2.0, 4.0), (-3.0, -1.0, 1.0, 3.0)) if not quick else ((-2.0, 2.0), (-1.0, 1.0))
@@ -89,6 +92,7 @@ PAPER_MOVING_HOLE = {
 }
 GOALS_MOVING_HOLE = {"success": "10/10 per pair at 2 and 10 mm/s", "mean_final_error_mm": 1.0}
 MOVING_HOLE_PAIRS = ("square-peg", "round-in-square", "round-peg")
+MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on the cylindrical pair P_o
 # Publication 4 Table 1: N = 320, sigma_d = 0.5 mm, constant velocity + bridge test; the peg starts
 # moving at step 25, away from the hole so that the camera sees it first. flexasm's additions (session 3,
 # each against a measured failure): an image without a detection is negative information (p_miss); a
@@ -118,7 +122,7 @@ def moving_hole_camera():
 def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False,
                       friction: float | None = None) -> list[Case]:
     """Publication 4 Sec. 6: each pair with the hole carried at each speed (vision + touch), offsets drawn in
-    +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the square pair."""
+    +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the round pair."""
     rng = np.random.default_rng(4)
     unc = ("uniform", (10e-3, 10e-3, 5e-3), (0.0, 0.0, 0.0))
     cases = []
@@ -136,7 +140,7 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
                 for i in range(1 if quick else 3):
                     off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
                     est = {**PUB4_ESTIMATOR, "tactile": mod != "vision"}
-                    cases.append(Case(f"modality {mod}, {'moving' if moving else 'static'}", "square-peg", off,
+                    cases.append(Case(f"modality {mod}, {'moving' if moving else 'static'}", MODALITY_PAIR, off,
                                       "tilt-and-align", unc, seed=50 + i, overrides=PUB4_SKILL, estimator=est,
                                       speed=0.002 if moving else 0.0, camera=mod != "touch", friction=friction))
     return cases

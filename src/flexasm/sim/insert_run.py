@@ -29,6 +29,7 @@ from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
 # default strategy (tilt-and-align) handles. The Publication 5 grids (+-20 mm) are `experiment locally-guided`.
 DEFAULT_UNCERTAINTY = {
     "round-peg": Uncertainty("uniform", (5e-3, 5e-3, 5e-3)),
+    "round-peg-1mm": Uncertainty("uniform", (5e-3, 5e-3, 5e-3)),
     "profile-fixture": Uncertainty("uniform", (10e-3, 10e-3, 10e-3)),  # Pub. 2: a 20 mm cube
     "square-peg": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
     "round-in-square": Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),

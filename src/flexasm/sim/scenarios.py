@@ -8,6 +8,7 @@ beta, gamma) that only the simulator knows.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -73,8 +74,11 @@ SCENARIOS: dict[str, Scenario] = {
     for s in [
         Scenario("profile-fixture", "200 mm 40x40 aluminium profile into the two-sided slot fixture (Publication 2)",
                  held=parts.aluminium_profile, env=parts.profile_fixture, twist=False),
-        Scenario("round-peg", "round peg 78.9 mm into round hole 79.1 mm, depth 60 mm (Publications 3-5)",
+        Scenario("round-peg", "round peg 78.9 mm into round hole 79.1 mm, depth 60 mm (Publication 4)",
                  held=parts.round_peg, env=parts.round_hole),
+        # Publication 5 Table I (and Publication 3): 79 mm, depth 60 mm, clearance 1 mm.
+        Scenario("round-peg-1mm", "round peg 79 mm into round hole 80 mm, depth 60 mm (Publications 3 and 5)",
+                 held=partial(parts.round_peg, diameter=0.079), env=partial(parts.round_hole, diameter=0.080)),
         Scenario("square-peg", "square peg 79.8 mm into square hole 80.0 mm, depth 60 mm (Publication 4)",
                  held=parts.square_peg, env=parts.square_hole),
         Scenario("round-in-square", "round peg 78.9 mm into square hole 80.0 mm (Publication 4)",
