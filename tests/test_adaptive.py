@@ -109,6 +109,18 @@ def test_locally_guided_without_neighbours_steps_at_most_r_m_towards_the_estimat
     assert np.allclose(gen.next_pose(H_BC_hat, far, H_CT, T(0.6, 0, 0.0405)), H_BC_hat @ H_CT)  # within r_m
 
 
+def test_the_approach_step_goes_straight_at_the_estimated_goal_whatever_the_particles():
+    """Before the first contact (InsertConfig.approach_force) the local step ignores the neighbourhood: a
+    particle beside the estimate would otherwise pull the peg sideways (eq. 8-9 move it by -(C* - C-hat))."""
+    gen = LocallyGuidedGenerator(r_m=5e-3)
+    H_BC_hat, H_CT, H_BD = T(0.6, 0.0, 0.1), T(0, 0, -0.06), T(0.6, 0, 0.2)
+    beside = np.stack([T(0.6, 0.004, 0.1)])  # within r_m of the estimate
+    assert abs(gen.next_pose(H_BC_hat, beside, H_CT, H_BD)[1, 3]) > 3e-3  # Alg. 7: 4 mm sideways
+    assert np.allclose(gen.approach(H_BC_hat, H_CT, H_BD)[:3, 3], [0.6, 0.0, 0.195])
+    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack([H_CT])), local=gen)
+    assert np.allclose(exe.next_target(H_BC_hat, H_BD, beside, approach=True), gen.approach(H_BC_hat, H_CT, H_BD))
+
+
 @pytest.mark.parametrize("kw", [{"r_m": 0.0}, {"f": -1.0}])
 def test_generator_refuses_impossible_parameters(kw):
     with pytest.raises(ConfigError):

@@ -234,3 +234,16 @@ def test_batched_propagation_equals_the_per_sample_reference(round_model, t_D):
     assert n_b == n_r and 5 <= n_b < len(X)  # some samples compensated, some not
     assert np.allclose(X_b, X_r, rtol=0, atol=1e-9)
     assert np.abs(X_b - X).max() > 1e-6
+
+
+def test_a_compensation_twist_is_capped_at_the_held_parts_own_twist():
+    """Eq. 25's factor grows without bound as C t turns orthogonal to w; a pushed part moves no faster than
+    what pushes it (measured: samples thrown 0.1-0.5 m away without the cap)."""
+    from flexasm.estimation.moving import TWIST_LENGTH, _capped
+
+    t_D = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.1])  # 10 mm/s and 0.1 rad/s
+    norm = np.hypot(0.01, TWIST_LENGTH * 0.1)
+    big, small = 100.0 * np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.005, 0.0, 0.0, 0.0, 0.0])
+    out = _capped(np.stack([big, small]), t_D)
+    assert np.isclose(np.linalg.norm(out[0]), norm) and np.allclose(out[0] / np.linalg.norm(out[0]), [0, 1, 0, 0, 0, 0])
+    assert np.allclose(out[1], small)

@@ -124,3 +124,26 @@ def test_a_free_force_magnitude_explains_the_torques_at_every_depth_in_contact()
     # sigma_f -> 0 is the fixed model.
     ll_fixed = TactileLikelihood(ev, mu=0.3).log_likelihood(X, m)
     assert np.allclose(TactileLikelihood(ev, mu=0.3, sigma_f=1e-6).log_likelihood(X, m), ll_fixed, rtol=1e-4, atol=1e-3)
+
+
+def test_correlated_torques_count_by_the_time_between_measurements():
+    """TactileLikelihood.correlation_s: a sample 0.03 s after the last counts 0.03 / 0.15 of one; the
+    configuration-space term (penetration beyond d_t) counts in full."""
+    from dataclasses import replace as dc_replace
+
+    inst, robot, sliding = _drag_over_the_rim()
+    contact = build_contact_model(inst.workcell.held, inst.workcell.env, EstimatorConfig())
+    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+    m, _ = sliding[len(sliding) // 2]
+    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(-1e-3, 4e-3, 41)], axis=1)  # 4 mm: beyond d_t
+    full = TactileLikelihood(ev, mu=0.3).log_likelihood(X, m)
+    lik = TactileLikelihood(ev, mu=0.3, correlation_s=0.15)
+    assert np.allclose(lik.log_likelihood(X, m), full)  # the first measurement counts in full
+    later = lik.log_likelihood(X, dc_replace(m, t=m.t + 0.03))
+    over = ev.query(X, m.q).distance > contact.d_t
+    assert over.any() and (~over).sum() > 10
+    assert np.allclose(later[~over], 0.2 * full[~over])
+    d_term = -0.5 * ((ev.query(X, m.q).distance[over] - contact.d_t) / lik.sigma_d) ** 2
+    assert np.allclose(later[over] - d_term, 0.2 * (full[over] - d_term))
+    with pytest.raises(ConfigError, match="correlation_s"):
+        TactileLikelihood(ev, correlation_s=0.0)

@@ -119,6 +119,7 @@ def test_sliding_workpiece_smoke(tmp_path):
         assert c["peg"] == "round" and c["motion"] == "r" and c["n"] == 10
         assert np.isfinite(c["mean_position_error_mm"]) and np.isfinite(c["mean_rotation_error_deg"])
         assert np.isfinite(c["mean_position_error_unprojected_mm"]) and np.isfinite(c["mean_axis_error_mm"])
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == len(out["cases"])  # 1 repetition each
     names = {Path(f).name for f in out["figures"]}
     assert {"fig7_round.png", "fig10_axis_density.png"} <= names  # fig8 needs the constraint-based model
     assert all(Path(f).stat().st_size > 10_000 for f in out["figures"])

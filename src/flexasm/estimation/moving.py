@@ -70,6 +70,23 @@ class VelocityBased(_TwistPropagation):
         return X + rng.standard_normal(X.shape) * self.sigma
 
 
+TWIST_LENGTH = 0.1  # m: the length that weighs an angular velocity against a linear one in `_capped`
+
+
+def _capped(t_c: np.ndarray, t_D: np.ndarray) -> np.ndarray:
+    """Compensation twists (n, 6) scaled down to no more than the held part's own twist t_D (norm with
+    TWIST_LENGTH): a pushed part does not move faster than what pushes it. Eq. 25's factor
+    (t.w) / (t^T C^T w) grows without bound as C t turns orthogonal to w; unbounded, it threw samples of
+    the round hole 0.1-0.5 m away in 6 of 20 runs at N >= 1000 with the peg lifted off the floor
+    (measured, `experiments.sliding_workpiece`)."""
+    def norm(t):
+        return np.sqrt(np.sum(t[..., :3] ** 2, axis=-1) + TWIST_LENGTH**2 * np.sum(t[..., 3:] ** 2, axis=-1))
+
+    n_c = norm(t_c)
+    f = np.minimum(1.0, norm(t_D) / np.where(n_c > 0, n_c, 1.0))
+    return t_c * f[:, None]
+
+
 @dataclass
 class ConstraintBased:
     """Compensation motion of eq. 25 for samples whose virtual contact the robot's motion violates."""
@@ -125,7 +142,7 @@ class ConstraintBased:
         denom = np.einsum("ni,ni->n", Ct, w_D)
         ok = np.abs(denom) >= 1e-12
         scale = np.where(ok, (w_D @ t_D) / np.where(ok, denom, 1.0), 0.0)
-        return scale[:, None] * Ct
+        return _capped(scale[:, None] * Ct, t_D)
 
     def _compensation(self, x: np.ndarray, t_D: np.ndarray, w_D: np.ndarray, q: np.ndarray) -> np.ndarray:
         """One sample of `_compensations` (the per-sample reference).
@@ -145,4 +162,4 @@ class ConstraintBased:
         denom = Ct @ w_D
         if abs(denom) < 1e-12:
             return np.zeros(6)
-        return (t_D @ w_D) / denom * Ct
+        return _capped(((t_D @ w_D) / denom * Ct)[None], t_D)[0]

@@ -44,6 +44,7 @@ class EstimatorConfig:
     # frictionless model.
     mu: float = 0.0
     sigma_f: float | None = None  # N, `TactileLikelihood.sigma_f`; None: the papers' force k_C d
+    torque_correlation_s: float | None = None  # s, `TactileLikelihood.correlation_s`; None: the papers' model
     # Project particles in contact onto the penetration that carries the measured force
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
@@ -129,6 +130,9 @@ class EstimatorConfig:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
+        if self.torque_correlation_s is not None and not (np.isfinite(self.torque_correlation_s)
+                                                          and self.torque_correlation_s > 0):
+            raise ConfigError("torque_correlation_s", self.torque_correlation_s, "must be null or a time > 0 in s")
         if self.search_tau is not None and not (np.isfinite(self.search_tau) and self.search_tau > 0):
             raise ConfigError("search_tau", self.search_tau, "must be null or a finite torque > 0 in Nm")
         if self.l_max < 0:
@@ -254,7 +258,7 @@ class Estimator:
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
                                            period=cfg.sigma_v_period), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")

@@ -126,10 +126,19 @@ class TactileLikelihood:
     # the torques with a Gaussian prior N(k_C d, sigma_f^2), so the hypotheses that explain the torques are
     # not confined to a shell sigma_tau / (lever k_C) ~ 0.03 mm thick around the contact surface.
     sigma_f: float | None = None
+    # s; None: every measurement independent (the papers). A number: the torque term of a measurement taken
+    # dt after the previous one counts min(1, dt / correlation_s) times. The residual of a standing contact
+    # is mostly model error (point shell, voxels, friction), the same from one 33 Hz sample to the next, so
+    # counting every sample in full overstates what 33 samples a second tell; the distance term (the
+    # configuration space, eq. 3.54) is geometry and counts in full.
+    correlation_s: float | None = None
+    _t_last: float | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
         if not self.sigma_tau > 0:
             raise ConfigError("sigma_tau", self.sigma_tau, "must be > 0")
+        if self.correlation_s is not None and not (np.isfinite(self.correlation_s) and self.correlation_s > 0):
+            raise ConfigError("correlation_s", self.correlation_s, "must be None or a finite time > 0 in s")
         if not self.sigma_d > 0:
             raise ConfigError("sigma_d", self.sigma_d, "must be > 0")
         if not (np.isfinite(self.mu) and self.mu >= 0):
@@ -173,11 +182,19 @@ class TactileLikelihood:
             r[touching] = cone_fit(r[touching], A, self.mu * mag)
         return r, res, penalty
 
+    def _weight(self, t: float) -> float:
+        """How many independent measurements this one counts as (`correlation_s`)."""
+        if self.correlation_s is None:
+            return 1.0
+        w = 1.0 if self._t_last is None else float(np.clip((t - self._t_last) / self.correlation_s, 0.0, 1.0))
+        self._t_last = t
+        return w
+
     def log_likelihood(self, X: np.ndarray, measurement: Measurement) -> np.ndarray:
         ev = self.evaluator
         r, res, penalty = self._fit(X, measurement)
         r = r / self.sigma_tau
-        ll = -0.5 * (np.einsum("ij,ij->i", r, r) + penalty)
+        ll = -0.5 * (np.einsum("ij,ij->i", r, r) + penalty) * self._weight(measurement.t)
         d_t = ev.contact.d_t
         over = np.maximum(res.distance - d_t, 0.0)  # only invalid samples are punished (eq. 3.54)
         return ll - 0.5 * (over / self.sigma_d) ** 2

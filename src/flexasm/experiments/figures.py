@@ -214,6 +214,8 @@ def particle_density(panels, path: Path, title: str, bins: int = 80) -> Path:
         ax.plot(k, scale * tr["truth"][:, j], color="tab:green", ls="--", lw=1.0, label="ground truth")
         motion_start = np.argmax(tr["phase"] >= 2)
         ax.axvline(motion_start, color="tab:blue", lw=0.8, ls=":", label="motion starts")
+        pad = 0.05 * (edges[-1] - edges[0])
+        ax.set_ylim(edges[0] - pad, edges[-1] + pad)
         ax.set_ylabel(unit)
         ax.set_title(label, fontsize=9)
     axes[0, 0].legend(loc="upper right", fontsize=8)

@@ -13,6 +13,7 @@ averaged over the motion phase.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass, replace
 from functools import partial
@@ -248,14 +249,25 @@ def run_experiment(out: Path, pegs=("round", "square"), motions=("t", "r", "c"),
                 log(f"recorded {path}")
         tasks += [(path, peg, motion, lift, prop, n, rep, mu, sigma_f)
                   for prop in propagations for n in n_values for rep in range(repetitions)]
+    partial = out / "runs.jsonl"  # each evaluation as it finishes: an interrupted grid keeps what it did
+    partial.unlink(missing_ok=True)
+    cases = []
+
+    def done(c: Case) -> None:
+        cases.append(c)
+        with partial.open("a") as f:
+            f.write(json.dumps(asdict(c)) + "\n")
+
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            cases = list(pool.map(_evaluate_task, tasks, chunksize=1))
+            for c in pool.map(_evaluate_task, tasks, chunksize=1):
+                done(c)
     else:
-        cases = [_evaluate_task(t) for t in tasks]
+        for t in tasks:
+            done(_evaluate_task(t))
     summary = {}
     for c in cases:
         summary.setdefault((c.peg, c.motion, c.lift_mm, c.propagation, c.n), []).append(c)

@@ -65,6 +65,12 @@ class LocallyGuidedGenerator:
         cand = H_BC_i[near]
         return cand[int(np.argmin(self.weights(cand, H_CT, H_BD)))]
 
+    def approach(self, H_BC_hat: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
+        """At most r_m from the measured pose straight towards the estimate's own target `H_BC-hat H_CT`."""
+        H_goal = H_BC_hat @ H_CT
+        d = float(np.linalg.norm(H_goal[:3, 3] - H_BD[:3, 3]))
+        return H_goal if d <= self.r_m else se3.interpolate_pose(H_BD, H_goal, self.r_m / d)
+
     def next_pose(self, H_BC_hat: np.ndarray, H_BC_i: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
         """H_BD,k+1 = H_BD,k H_DD* with H_DD* = H_DC^ H_C*C^ H_C^D (eq. 8-9).
 
@@ -75,9 +81,7 @@ class LocallyGuidedGenerator:
         """
         H_BCs = self.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
         if H_BCs is None:
-            H_goal = H_BC_hat @ H_CT
-            d = float(np.linalg.norm(H_goal[:3, 3] - H_BD[:3, 3]))
-            return H_goal if d <= self.r_m else se3.interpolate_pose(H_BD, H_goal, self.r_m / d)
+            return self.approach(H_BC_hat, H_CT, H_BD)
         H_ChD = se3.inv(H_BC_hat) @ H_BD
         H_DDs = se3.inv(H_ChD) @ se3.inv(H_BCs) @ H_BC_hat @ H_ChD
         return H_BD @ H_DDs
@@ -140,11 +144,12 @@ class AdaptivePathExecutor:
         return self.l == len(self.path) - 1
 
     def next_target(self, H_BC_hat: np.ndarray, H_BD: np.ndarray, H_BC_i: np.ndarray | None = None,
-                    t: float | None = None) -> np.ndarray:
+                    t: float | None = None, approach: bool = False) -> np.ndarray:
         """One cycle of Alg. 6 after the estimation step: the commanded pose `H_BD,d`.
 
         H_BD: the measured pose of D (forward kinematics); H_BC_i: the particles as hole poses, needed
-        only with a local generator; t: the measurement time, for the stall rule.
+        only with a local generator; t: the measurement time, for the stall rule; approach: with a local
+        generator, its step straight towards the estimated path point instead of Alg. 7's.
         """
         H_CD_hat = se3.inv(H_BC_hat) @ H_BD
         d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
@@ -156,4 +161,6 @@ class AdaptivePathExecutor:
         H_CT_l = self.path.H_CD[self.l]
         if self.local is None or H_BC_i is None:
             return H_BC_hat @ H_CT_l  # COMPUTENEXTMOTION: the path point placed at the estimate
+        if approach:
+            return self.local.approach(H_BC_hat, H_CT_l, H_BD)
         return self.local.next_pose(H_BC_hat, H_BC_i, H_CT_l, H_BD)

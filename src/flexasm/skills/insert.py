@@ -106,6 +106,14 @@ class InsertConfig:
     # command (5 mm at 5 Hz is 25 mm/s, about the arm's 20 mm/s); f = 0.05 m/rad weighs 1 deg like 0.9 mm.
     r_m: float = 5e-3
     f: float = 0.05
+    # Locally guided: until the measured contact force (least squares through J^T from tau_ext) first
+    # exceeds approach_force in an attempt, the peg moves straight towards the estimated goal, at most r_m
+    # per command (Publication 5: "the peg moves down ... before contacting"). Before any contact the
+    # particles differ in nothing the contacts told, and Alg. 7's best of the ~10 particles within r_m of the
+    # estimate (320 in 40 x 40 x 10 mm) is a random sideways step: traced with the hole exactly below the
+    # start, the peg wandered 35 mm sideways onto the top face before it first touched. None: Alg. 7 from
+    # the start.
+    approach_force: float | None = 5.0  # N
     goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
     # ... and the estimated rotation error, and the estimate's largest position spread (1 sigma): without
     # these a confident-looking mean of a spread-out cloud ended runs 8 mm off (measured, Pub. 5 profile grid).
@@ -166,6 +174,8 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        if self.approach_force is not None and not (np.isfinite(self.approach_force) and self.approach_force > 0):
+            raise ConfigError("approach_force", self.approach_force, "must be null or a finite force > 0 in N")
         if self.filter_rate_hz is not None and not (np.isfinite(self.filter_rate_hz) and self.filter_rate_hz > 0):
             raise ConfigError("filter_rate_hz", self.filter_rate_hz, "must be null or a finite rate > 0 in Hz")
         for name in ("retry_after_s", "retreat", "retreat_s", "retry_exclusion"):
@@ -337,6 +347,12 @@ class InsertPart(Skill):
         est.filter.log_w = np.full(len(X), -np.log(len(X)))
         return m
 
+    @staticmethod
+    def _contact_force(est, m) -> float:
+        """|f| of the external wrench on D that explains tau_ext (least squares through J^T), N."""
+        J = est.evaluator.body_jacobian(m.q)
+        return float(np.linalg.norm(np.linalg.lstsq(J.T, np.asarray(m.tau_ext, dtype=float), rcond=None)[0][:3]))
+
     def start_pose(self) -> np.ndarray:
         """Where the arm should be before the skill starts: the first path point at the nominal pose."""
         if self.config.strategy == "locally-guided":
@@ -375,6 +391,7 @@ class InsertPart(Skill):
         use_camera = self.camera is not None and cfg.init_from_camera
         check, n_failed_checks, n_jams = None, 0, 0
         n_stall_checks, stall_checked = 0, False  # stall_checked: this stall was checked by feel already
+        approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
         while outcome is None:
             c0 = time.perf_counter()
             if retreat_until is not None and m.t >= retreat_until and (
@@ -390,6 +407,9 @@ class InsertPart(Skill):
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                            stall_relative=exe.stall_relative)
                 retreat_until, best, t_best, stall_checked = None, np.inf, m.t, False
+                approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
+            if approaching and retreat_until is None and self._contact_force(est, m) > cfg.approach_force:
+                approaching = False
             diag = None
             if cfg.filter_rate_hz is None or m.t + 1e-9 >= next_filter:
                 next_filter = m.t + (0.0 if cfg.filter_rate_hz is None else 1.0 / cfg.filter_rate_hz)
@@ -411,7 +431,8 @@ class InsertPart(Skill):
                     # contacts move the estimate: measured 0.06 -> 0.7 mm); a moving one: where it is now
                     target = check.target(m.t, H_BC_hat if exe.stall_relative else check.H_BC0)
                 else:
-                    target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t)
+                    target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t,
+                                             approach=approaching)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
                 n_cmd += 1
                 next_cmd += period
