@@ -90,3 +90,31 @@ def test_constraint_based_leaves_samples_alone_when_the_motion_leaves_the_contac
     prop.propagate(X, m0, rng)
     X1 = prop.propagate(X, m1, rng)
     assert prop.n_compensated == 0 and np.array_equal(X1, X)
+
+
+def test_twist_propagations_refuse_a_state_without_orientation():
+    """The constraint-based model moves poses by the contact's twist space: a position-only state is refused
+    before the run, naming the propagation."""
+    from flexasm.errors import ConfigError
+    from flexasm.estimation.moving import ConstraintBased, VelocityBased
+    from flexasm.estimation.state_space import PositionState
+
+    class _Evaluator:
+        state = PositionState()
+
+    sigma = np.r_[np.full(3, 1e-4), np.full(3, 1e-3)]
+    for make in (lambda: ConstraintBased(_Evaluator(), sigma, np.eye(6)), lambda: VelocityBased(_Evaluator(), sigma)):
+        with pytest.raises(ConfigError, match="6-D pose state") as e:
+            make()
+        assert e.value.field == "propagation"
+
+
+def test_a_carried_hole_that_leaves_the_workspace_is_refused_before_the_run():
+    from flexasm.errors import ConfigError
+    from flexasm.sim.environment import Carried
+    from flexasm.sim.insert_run import run_insertion
+    from flexasm.skills.base import TimingMode
+
+    with pytest.raises(ConfigError, match="leaves the workspace") as e:
+        run_insertion("square-peg", env_motion=Carried(distance=2.0), timing=TimingMode.LOCKSTEP)
+    assert e.value.field == "carried"

@@ -22,6 +22,7 @@ import numpy as np
 
 from flexasm.contact.twist_space import contact_spaces, contact_spaces_batch
 from flexasm.errors import ConfigError
+from flexasm.estimation.state_space import PoseState
 from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
 
@@ -43,6 +44,13 @@ class _TwistPropagation:
     def __init__(self, evaluator, sigma: np.ndarray):
         if len(sigma) != 6:
             raise ConfigError("sigma", sigma, "needs 6 values for the pose state (x, y, z, alpha, beta, gamma)")
+        state = getattr(evaluator, "state", None)
+        if not isinstance(state, PoseState):
+            # A twist moves a pose: with a position-only (or velocity) state there is no orientation for the
+            # contact's twist space to act on.
+            raise ConfigError("propagation", f"{type(self).__name__} on {type(state).__name__}",
+                              "needs the 6-D pose state (x, y, z, alpha, beta, gamma): the twist space of the "
+                              "contact moves orientations too")
         self.evaluator = evaluator
         self.sigma = np.asarray(sigma, dtype=float)
         self._prev: Measurement | None = None

@@ -64,6 +64,23 @@ class InsertRun:
         return {k: getattr(self, k) for k in keys}
 
 
+def _check_trajectory_reachable(wc: Workcell, motion, H_CT: np.ndarray) -> None:
+    """Before the run: a carried hole must end where the arm can still reach its goal."""
+    from flexasm.errors import ConfigError
+    from flexasm.sim.environment import Carried
+
+    if not isinstance(motion, Carried):
+        return
+    H_BC_end = wc.cfg.H_BC.copy()
+    H_BC_end[:3, 3] += motion.offset(np.inf)
+    try:
+        wc.solve_ik(H_BC_end @ H_CT, wc.data.qpos[wc.qpos_ids].copy())
+    except ConfigError:
+        raise ConfigError("carried", {"direction": list(motion.direction), "distance_m": motion.distance},
+                          f"carries the hole to {np.round(H_BC_end[:3, 3], 3).tolist()} m, where the arm cannot "
+                          "reach the goal: the trajectory leaves the workspace") from None
+
+
 def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: InsertConfig = InsertConfig(),
                   uncertainty: Uncertainty | None = None, seed: int = 0, timing: TimingMode = TimingMode.REALTIME,
                   record: Path | None = None, sensor: SensorConfig | None = None,
@@ -87,6 +104,7 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
                        path=path, contact=contact, seed=seed, camera=pinhole)
     skill.check()  # before anything runs: the parts fit, the uncertainty suits the strategy
     wc = Workcell(replace(wc_cfg, H_BD_start=skill.start_pose(), env_motion=env_motion, part_friction=part_friction))
+    _check_trajectory_reachable(wc, env_motion, inst.H_CT)
     sensor_cam = None
     if camera is not None:
         from flexasm.sim.camera_sensor import CameraSensor
