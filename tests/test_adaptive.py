@@ -156,3 +156,70 @@ def test_a_peg_pressed_against_a_carried_hole_stalls_relative_to_the_estimate():
             exe.next_target(H_BC_hat, H_BC_hat @ T(0.01, 0, -0.01), t=0.1 * k)
     assert base.l == 1 and base.n_stalled == 0
     assert rel.l == 2 and rel.n_stalled == 1
+
+
+def _touchdown(path, vertices):
+    """Where the held part's lowest point crosses the entrance plane on the first segment (brute force: 2000 steps)."""
+    H0, H1 = path.H_CD[0], path.H_CD[1]
+    for s in np.linspace(0.0, 1.0, 2001):
+        p = (H0[:3, 3] + s * (H1[:3, 3] - H0[:3, 3])) + vertices @ H0[:3, :3].T
+        k = int(np.argmin(p[:, 2]))
+        if p[k, 2] <= 0.0:
+            return p[k]
+    raise AssertionError("the part never reaches the entrance")
+
+
+def test_touchdown_lead_lets_the_tilted_round_peg_meet_the_entrance_inside_the_opening_at_every_prior_corner():
+    """Oracle: the hole's own voxel map. T-bar as published lets the lowest point of Publication 5's round peg
+    meet the entrance 7 mm inside the rim; led, it meets it at least the margin inside for every corner of a
+    +-20 mm box, the worst corner at the margin (the lead is the least that does it)."""
+    from flexasm.contact.voxelmap import VoxelMap
+    from flexasm.geometry import parts
+    from flexasm.motion.path import tilt_and_align_path
+    from flexasm.motion.touchdown import opening_radius, touchdown_lead, with_lead
+
+    peg, hole = parts.round_peg(diameter=0.079), parts.round_hole(diameter=0.080)
+    vm = VoxelMap.from_part(hole, resolution=1e-3)
+    path = tilt_and_align_path(0.06, twist=False)
+    radius = opening_radius(vm.distance, [1.0, 0.0])
+    assert abs(radius - 0.040) < 1e-3
+    u, margin = 0.020, 0.005
+
+    def clearance(p, corner):  # m from the wall of a hole at `corner`, 2 mm below the entrance (> 0: over the opening)
+        return -float(vm.distance(np.array([[p[0] - corner[0], p[1] - corner[1], -2e-3]]))[0])
+
+    corners = [(sx * u, sy * u) for sx in (-1, 1) for sy in (-1, 1)]
+    p = _touchdown(path, peg.mesh.vertices)
+    assert min(clearance(p, c) for c in corners) < 0.0  # as published: on the top face for a corner beyond it
+    lead = touchdown_lead(path, peg.mesh.vertices, radius, (u, u), margin)
+    assert 0.02 < lead < 0.05
+    p = _touchdown(with_lead(path, lead), peg.mesh.vertices)
+    worst = min(clearance(p, c) for c in corners)
+    assert abs(worst - margin) < 1.5e-3, worst  # voxel interpolation: about a voxel
+    assert touchdown_lead(path, peg.mesh.vertices, radius, (0.002, 0.002), margin) == 0.0  # T-bar's own case
+
+
+def test_touchdown_lead_leaves_a_part_whose_lowest_edge_spans_the_opening_alone():
+    from flexasm.geometry import parts
+    from flexasm.motion.path import tilt_and_align_path
+    from flexasm.motion.touchdown import touchdown_lead
+
+    path = tilt_and_align_path(0.06, twist=False)
+    assert touchdown_lead(path, parts.square_peg().mesh.vertices, 0.040, (0.01, 0.01)) == 0.0
+
+
+def test_insert_part_starts_the_round_peg_further_back_for_publication_5s_uncertainty():
+    from flexasm.sim.scenarios import get_scenario
+    from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
+
+    inst = get_scenario("round-peg-1mm").build()
+    wc = inst.workcell
+
+    def skill(u, **kw):
+        return InsertPart(wc.held, wc.env, wc.arm.robot_model(), inst.H_BCbar, Uncertainty("uniform", (u, u, 5e-3)),
+                          inst.H_CT, InsertConfig(**kw), path=inst.path)
+
+    wide, narrow, paper = skill(20e-3), skill(2e-3), skill(20e-3, touchdown_margin=None)
+    assert 0.03 < wide.touchdown_lead < 0.04 and narrow.touchdown_lead == 0.0 and paper.touchdown_lead == 0.0
+    assert np.isclose(wide.path.H_CD[0, 0, 3], paper.path.H_CD[0, 0, 3] - wide.touchdown_lead)
+    assert np.allclose(wide.path.H_CD[-1], paper.path.H_CD[-1])  # the rest of T-bar unchanged

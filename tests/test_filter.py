@@ -249,3 +249,64 @@ def test_tempered_update_is_the_update_with_the_noise_scaled_by_one_over_beta():
     assert mild.step(m).tempering == 1.0
     with pytest.raises(ConfigError, match="ess_floor"):
         ParticleFilter(X0.copy(), still, SharpLikelihood(1.0), rng, ess_floor=1.5)
+
+
+class _ToyEvaluator:
+    """What `ContactMemory` asks of the contact evaluator: the measured pose of D (here x = q[0]) and J_D."""
+
+    def H_CbarD(self, q):
+        H = np.eye(4)
+        H[0, 3] = q[0]
+        return H
+
+    def body_jacobian(self, q):
+        return np.zeros((6, 2))
+
+
+class _StaticGaussian:
+    """A static scalar x observed as y = x + N(0, 0.1^2) when tau_ext[1] == 1; tau_ext[1] == 0: no information."""
+
+    def log_likelihood(self, X, m):
+        return -0.5 * ((m.tau_ext[0] - X[:, 0]) / 0.1) ** 2 * m.tau_ext[1]
+
+
+def _static_run(memory, rng, ys, n_blind=60):
+    """Uniform prior on [-1, 1], `ys` observed at distinct poses, then n_blind measurements without
+    information; big random moves (a search sampler's) at every step."""
+    from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
+
+    lik = ProductLikelihood((BoxSupport(np.array([-1.0]), np.array([1.0])), _StaticGaussian()))
+    pf = ParticleFilter(uniform_box(4000, [0.0], [1.0], rng), PureDiffusion([0.3]), lik, rng, memory=memory)
+    for i, y in enumerate(ys):
+        pf.step(Measurement(t=0.03 * i, q=np.r_[0.01 * i, np.zeros(6)], dq=np.zeros(7), tau_ext=np.array([y, 1.0])))
+    for k in range(n_blind):
+        pf.step(Measurement(t=0.03 * (len(ys) + k), q=np.r_[1.0, np.zeros(6)], dq=np.zeros(7),
+                            tau_ext=np.array([0.0, 0.0])))
+    return pf
+
+
+def test_contact_memory_keeps_a_static_posterior_that_the_moves_would_forget():
+    """Oracle: the exact posterior of a static parameter. Without the memory, moves that only the current
+    (uninformative) measurement judges spread the cloud over the prior again; with it they are
+    Metropolis-Hastings steps towards the posterior of the keyframes and the cloud keeps it."""
+    from flexasm.estimation.memory import ContactMemory
+
+    ys = np.array([0.31, 0.22, 0.28, 0.35])
+    mean, sd = ys.mean(), 0.1 / np.sqrt(len(ys))  # the posterior (the prior is flat over +-1, 14 sd wide)
+    forgot = _static_run(None, np.random.default_rng(1), ys)
+    assert np.std(forgot.X[:, 0]) > 0.4  # near the prior's 0.58
+    mem = ContactMemory(_StaticGaussian(), _ToyEvaluator(), capacity=8)
+    kept = _static_run(mem, np.random.default_rng(1), ys)
+    x = kept.X[:, 0]
+    assert len(mem.keyframes) == 5  # one per informative pose, one for the blind ones (merged)
+    assert abs(x.mean() - mean) < 0.2 * sd and abs(np.std(x) / sd - 1.0) < 0.15, (x.mean(), np.std(x), mean, sd)
+    assert mem.n_rejected > 0.5 * mem.n_tested  # most 0.3-wide moves leave a 0.05-wide posterior
+
+
+def test_contact_memory_is_refused_for_a_moving_part():
+    from flexasm.estimation.offline import EstimatorConfig
+
+    with pytest.raises(ConfigError, match="memory_keyframes"):
+        EstimatorConfig(state="constant-velocity", memory_keyframes=8)
+    with pytest.raises(ConfigError, match="memory_keyframes"):
+        EstimatorConfig(memory_keyframes=0)

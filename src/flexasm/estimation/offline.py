@@ -13,7 +13,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from flexasm.errors import ConfigError, RecordingError
-from flexasm.estimation.filter import ParticleFilter
+from flexasm.estimation.filter import ParticleFilter, normalise
 from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ContactGated, ForceProjection,
                                            GaussianSampler, PureDiffusion, SearchRate)
@@ -89,6 +89,9 @@ class EstimatorConfig:
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
     ess_floor: float | None = None  # `ParticleFilter.ess_floor` (adaptive tempering); None: the papers' update
+    # Keyframes of the memory against which a static state's moves are tested (`memory.ContactMemory`, not in
+    # the papers); None: none, the papers' filter.
+    memory_keyframes: int | None = None
     # The point estimate the skills steer by (`Estimator.point`): "mean", the papers' weighted mean; or
     # "mode", the mean of the particles within mode_radius of the densest one, which for a cloud of
     # several modes (a ring of hole positions around a peg resting on the face; mirror-image contacts)
@@ -126,6 +129,12 @@ class EstimatorConfig:
             raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
+        if self.memory_keyframes is not None and not (isinstance(self.memory_keyframes, int)
+                                                      and self.memory_keyframes >= 1):
+            raise ConfigError("memory_keyframes", self.memory_keyframes, "must be null or an integer >= 1")
+        if self.memory_keyframes is not None and self.state == "constant-velocity":
+            raise ConfigError("memory_keyframes", self.memory_keyframes,
+                              "needs a static state: a moving part's past contacts say nothing about where it is now")
         if not 0.0 <= self.reset_share <= 1.0:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
@@ -292,7 +301,13 @@ class Estimator:
         if cfg.state != "constant-velocity":
             exclusions = ExcludedRegions(state)
             lik = ProductLikelihood((*lik.factors, exclusions) if isinstance(lik, ProductLikelihood) else (lik, exclusions))
-        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor)
+        memory = None
+        if cfg.memory_keyframes is not None and cfg.tactile:
+            from flexasm.estimation.memory import ContactMemory
+
+            memory = ContactMemory(TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f), ev,
+                                   capacity=cfg.memory_keyframes)
+        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor, memory=memory)
         return cls(pf, ev, cfg, exclusions)
 
     def mean(self) -> np.ndarray:
@@ -319,6 +334,8 @@ class Estimator:
             fresh = draw_prior(self.config, f.n - n_keep, rng)
         f.X = np.concatenate([kept, fresh])
         f.log_w = np.full(f.n, -np.log(f.n))
+        if f.memory is not None:  # the fresh particles weighed by the contacts so far
+            f.log_w = normalise(f.memory.refresh(f.X))
 
     def point(self) -> np.ndarray:
         """The state the skills steer by: the weighted mean, or the mean of the densest mode

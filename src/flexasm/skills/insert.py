@@ -114,6 +114,13 @@ class InsertConfig:
     # start, the peg wandered 35 mm sideways onto the top face before it first touched. None: Alg. 7 from
     # the start.
     approach_force: float | None = 5.0  # N
+    # m: the path's first point is moved back along its first segment until the held part's lowest point
+    # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`,
+    # not in the papers: T-bar was written for the +-5 mm left after vision). Parts whose lowest edge spans
+    # the opening (square peg, profile) keep the path. Measured (session 10, realtime, round grid +-20 mm,
+    # tilt-and-align): 20/25 against 13/25 (session 9) and 16/25 (mode estimate); the x = -20 mm column 3/5
+    # against 1/5. None: the path as given.
+    touchdown_margin: float | None = 5e-3
     goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
     # ... and the estimated rotation error, and the estimate's largest position spread (1 sigma): without
     # these a confident-looking mean of a spread-out cloud ended runs 8 mm off (measured, Pub. 5 profile grid).
@@ -176,6 +183,8 @@ class InsertConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if self.approach_force is not None and not (np.isfinite(self.approach_force) and self.approach_force > 0):
             raise ConfigError("approach_force", self.approach_force, "must be null or a finite force > 0 in N")
+        if self.touchdown_margin is not None and not (np.isfinite(self.touchdown_margin) and self.touchdown_margin >= 0):
+            raise ConfigError("touchdown_margin", self.touchdown_margin, "must be null or a finite length >= 0 in m")
         if self.filter_rate_hz is not None and not (np.isfinite(self.filter_rate_hz) and self.filter_rate_hz > 0):
             raise ConfigError("filter_rate_hz", self.filter_rate_hz, "must be null or a finite rate > 0 in Hz")
         for name in ("retry_after_s", "retreat", "retreat_s", "retry_exclusion"):
@@ -299,10 +308,27 @@ class InsertPart(Skill):
             path = tilt_and_align_path(depth, overshoot=config.overshoot, twist=False)
         if config.strategy == "locally-guided":
             path = ObjectCentricPath(self.H_CT[None])
-        self.path = path.interpolated() if len(path) > 1 else path
         self.contact = contact if contact is not None else build_contact_model(held, env, self.estimator_config)
+        self.touchdown_lead = 0.0
+        if config.touchdown_margin is not None and len(path) > 1:
+            path = self._led(path, config.touchdown_margin)
+        self.path = path.interpolated() if len(path) > 1 else path
         self.seed = seed
         self.trace = InsertTrace()
+
+    def _led(self, path: ObjectCentricPath, margin: float) -> ObjectCentricPath:
+        """The path with its first point moved back so that the part meets the entrance inside the opening
+        wherever the prior puts the hole (`motion.touchdown`)."""
+        from flexasm.motion.touchdown import opening_radius, touchdown_lead, with_lead
+
+        d_xy = path.H_CD[1, :2, 3] - path.H_CD[0, :2, 3]
+        if np.linalg.norm(d_xy) < 1e-6:
+            return path
+        u = self.uncertainty
+        u_xy = np.asarray(u.position[:2], dtype=float) * (3.0 if u.kind == "gaussian" else 1.0)
+        radius = opening_radius(self.contact.voxelmap.distance, d_xy)
+        self.touchdown_lead = touchdown_lead(path, self.held.mesh.vertices, radius, u_xy, margin)
+        return with_lead(path, self.touchdown_lead)
 
     # Lateral uncertainty each strategy is built for: T-bar sweeps 10 mm to each side of the estimate
     # (Publication 4, after vision), and with retries it finds the round peg's hole from +-20 mm (session 8:
