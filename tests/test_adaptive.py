@@ -220,6 +220,16 @@ def test_insert_part_starts_the_round_peg_further_back_for_publication_5s_uncert
                           inst.H_CT, InsertConfig(**kw), path=inst.path)
 
     wide, narrow, paper = skill(20e-3), skill(2e-3), skill(20e-3, touchdown_margin=None)
-    assert 0.03 < wide.touchdown_lead < 0.04 and narrow.touchdown_lead == 0.0 and paper.touchdown_lead == 0.0
+    assert 0.02 < wide.touchdown_lead < 0.04 and narrow.touchdown_lead == 0.0 and paper.touchdown_lead == 0.0
     assert np.isclose(wide.path.H_CD[0, 0, 3], paper.path.H_CD[0, 0, 3] - wide.touchdown_lead)
     assert np.allclose(wide.path.H_CD[-1], paper.path.H_CD[-1])  # the rest of T-bar unchanged
+
+
+def test_tilt_and_align_push_depth_moves_only_the_push_against_the_far_wall():
+    from flexasm.motion.path import tilt_and_align_path
+
+    paper, deep = tilt_and_align_path(0.06), tilt_and_align_path(0.06, push_depth=0.010)
+    assert np.isclose(paper.H_CD[1, 2, 3], -0.002) and np.isclose(deep.H_CD[1, 2, 3], -0.010)
+    assert np.allclose(np.delete(paper.H_CD, 1, axis=0), np.delete(deep.H_CD, 1, axis=0))
+    with pytest.raises(ConfigError, match="push_depth"):
+        tilt_and_align_path(0.06, push_depth=0.07)

@@ -27,7 +27,7 @@ T_BAR_DEPTH_PUB4 = 60.0  # mm, hole depth the path was written for (last point 1
 
 
 def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = True,
-                        roll_deg: float = 0.0) -> "ObjectCentricPath":
+                        roll_deg: float = 0.0, push_depth: float = 0.002) -> "ObjectCentricPath":
     """T-bar of Publication 4 for a hole of the given depth (m).
 
     The last point lies `overshoot` below the bottom, so the impedance controller
@@ -40,10 +40,15 @@ def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = Tr
     mirror-symmetric in y (the profile, whose slot lips land on the fixture's
     ridges at +y or -y alike) gives contacts that cannot tell the two sides
     apart; a roll puts one side lower.
+    `push_depth`: how far below the entrance D is commanded at the second point, the push against the far
+    wall (Publication 4: 2 mm).
     """
     if not np.isfinite(roll_deg) or abs(roll_deg) > 20.0:
         raise ConfigError("roll_deg", roll_deg, "must be a finite angle within +-20 deg")
+    if not (np.isfinite(push_depth) and 0.0 <= push_depth < depth):
+        raise ConfigError("push_depth", push_depth, f"must be a finite depth in [0, {depth}) m (the hole's depth)")
     pts = T_BAR_PUB4.copy()
+    pts[1, 2] = -push_depth * 1e3
     pts[-1, 2] = -(depth + overshoot) * 1e3
     if not twist:
         pts[:, 3] = 0.0

@@ -31,6 +31,7 @@ class Scenario:
     env: Callable[[], Part]
     twist: bool = True  # keep the +-3 deg turns of T-bar
     roll_deg: float = 0.0  # T-bar's tilt about x while meeting the entrance (`tilt_and_align_path`)
+    push_depth: float = 0.002  # m, T-bar's push against the far wall below the entrance (Publication 4: 2 mm)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     H_BCbar: np.ndarray | None = None  # nominal pose; None: on the table at TABLE_XY
     H_AD: np.ndarray | None = None  # grasp; None: the part hangs below the flange, D at its bottom
@@ -39,7 +40,7 @@ class Scenario:
               arm: ArmConfig | None = None) -> "ScenarioInstance":
         held, env = self.held(), self.env()
         depth = -env.frames["T"][2, 3]
-        path = tilt_and_align_path(depth, twist=self.twist, roll_deg=self.roll_deg)
+        path = tilt_and_align_path(depth, twist=self.twist, roll_deg=self.roll_deg, push_depth=self.push_depth)
         # The block stands on the table top (z = 0 in B); C is its entrance.
         z_C = -float(env.mesh.bounds[0, 2])
         H_BCbar = (se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C])) if self.H_BCbar is None
@@ -76,9 +77,14 @@ SCENARIOS: dict[str, Scenario] = {
                  held=parts.aluminium_profile, env=parts.profile_fixture, twist=False),
         Scenario("round-peg", "round peg 78.9 mm into round hole 79.1 mm, depth 60 mm (Publication 4)",
                  held=parts.round_peg, env=parts.round_hole),
-        # Publication 5 Table I (and Publication 3): 79 mm, depth 60 mm, clearance 1 mm.
+        # Publication 5 Table I (and Publication 3): 79 mm, depth 60 mm, clearance 1 mm. T-bar pushes 10 mm
+        # below the entrance: at Publication 4's 2 mm the tilted peg, whose bottom still rests on the rim
+        # beside the far wall when the hole lies to the side of the slide, was lifted over the far rim by the
+        # push (35 N sideways against 14 N down, over its 2 mm chamfer). Measured (session 10, realtime,
+        # round grid +-20 mm, tilt-and-align): 25/25 against 20/25; the y = +-20 mm edges 10/10 against 6/10.
         Scenario("round-peg-1mm", "round peg 79 mm into round hole 80 mm, depth 60 mm (Publications 3 and 5)",
-                 held=partial(parts.round_peg, diameter=0.079), env=partial(parts.round_hole, diameter=0.080)),
+                 held=partial(parts.round_peg, diameter=0.079), env=partial(parts.round_hole, diameter=0.080),
+                 push_depth=0.010),
         Scenario("square-peg", "square peg 79.8 mm into square hole 80.0 mm, depth 60 mm (Publication 4)",
                  held=parts.square_peg, env=parts.square_hole),
         Scenario("round-in-square", "round peg 78.9 mm into square hole 80.0 mm (Publication 4)",
