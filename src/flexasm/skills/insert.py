@@ -310,10 +310,9 @@ class InsertPart(Skill):
             path = ObjectCentricPath(self.H_CT[None])
         self.contact = contact if contact is not None else build_contact_model(held, env, self.estimator_config)
         self.touchdown_lead = 0.0
-        # With a camera the first detection puts the particles on its ray (Publication 4 Sec. 6.2): the box
-        # prior is not what the part meets at the entrance, and the path stays Publication 4's.
-        seen = camera is not None and config.init_from_camera
-        if config.touchdown_margin is not None and len(path) > 1 and not seen:
+        # Also with a camera (Publication 4): measured (session 10, moving hole, round pairs, 3 runs per pair
+        # and speed) 4/12 with the lead against 1/12 without (round peg at 2 mm/s: 3/3 against 1/3).
+        if config.touchdown_margin is not None and len(path) > 1:
             path = self._led(path, config.touchdown_margin)
         self.path = path.interpolated() if len(path) > 1 else path
         self.seed = seed
