@@ -238,3 +238,29 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
         InsertConfig(stall_check_within=-1e-3)
     with pytest.raises(ConfigError, match="filter_rate_hz"):
         InsertConfig(filter_rate_hz=0.0)
+
+
+def _kernel_signatures() -> dict:
+    from numba.core.registry import CPUDispatcher
+
+    from flexasm.contact import kernels
+
+    return {name: len(f.signatures) for name, f in vars(kernels).items() if isinstance(f, CPUDispatcher)}
+
+
+def test_the_kernels_are_ready_before_the_skills_clock_starts(monkeypatch):
+    """In realtime mode a kernel compiled (or loaded from disk) inside the loop costs robot time (measured on a
+    clean clone: 9.3 s for the first step). After the warm-up the run, contact included, compiles nothing."""
+    after_warm_up = {}
+    warm_up = InsertPart._warm_up
+
+    def recording(self, H_AD, m):
+        warm_up(self, H_AD, m)
+        after_warm_up.update(_kernel_signatures())
+
+    monkeypatch.setattr(InsertPart, "_warm_up", recording)
+    cfg = InsertConfig(strategy="tilt-and-align", timeout_s=6.0)
+    run, _, _ = run_insertion("round-peg", (2.0, 0.0, 0.0), cfg, Uncertainty("uniform", (5e-3, 5e-3, 3e-3)),
+                              timing=TimingMode.LOCKSTEP)
+    assert after_warm_up and run.max_contact_force_n > 1.0  # it touched
+    assert _kernel_signatures() == after_warm_up

@@ -7,7 +7,7 @@ nominal `H_BCbar`) reach the filter; ground truth is left to the caller.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Literal
 
 import numpy as np
@@ -310,6 +310,16 @@ class Estimator:
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor, memory=memory)
         return cls(pf, ev, cfg, exclusions)
 
+    @classmethod
+    def warm_up(cls, robot: RobotModel, H_AD, H_BCbar, contact, cfg: EstimatorConfig, measurement, camera=None,
+                n: int = 64) -> None:
+        """One step of a small throwaway estimator of this configuration on `measurement`: the first call of
+        each numba kernel in a process compiles it, or loads it from the on-disk cache, which a loop that
+        keeps up with the robot must not pay (a real cell does it at start-up, the arm at rest). Nothing of
+        any other estimator, random stream included, is touched."""
+        est = cls.create(robot, H_AD, H_BCbar, contact, replace(cfg, n=n), np.random.default_rng(0), camera=camera)
+        est.filter.step(measurement)
+
     def mean(self) -> np.ndarray:
         return self.evaluator.state.mean(self.filter.X, self.filter.weights)
 
@@ -389,6 +399,8 @@ def run_offline(recording, cfg: EstimatorConfig, seed: int = 0, contact=None, ke
     rng = np.random.default_rng(seed)
     est = Estimator.create(robot, meta.H_AD, meta.H_BCbar, contact, cfg, rng)
     ms = recording.measurements
+    if len(ms):  # compiled before the clock starts: the steps per second are the filter's
+        Estimator.warm_up(robot, meta.H_AD, meta.H_BCbar, contact, cfg, ms[0])
     K = len(ms)
     d = est.evaluator.state.dim
     t, mean, spread, ess = [], [], [], []

@@ -375,6 +375,11 @@ class InsertPart(Skill):
         est.filter.log_w = np.full(len(X), -np.log(len(X)))
         return m
 
+    def _warm_up(self, H_AD, m: Measurement) -> None:
+        """The estimator's kernels, ready before the skill's clock starts (in realtime mode their first call
+        would pass on the robot's clock: measured on a clean clone, 9.3 s for the first step)."""
+        Estimator.warm_up(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, m, self.camera)
+
     @staticmethod
     def _contact_force(est, m) -> float:
         """|f| of the external wrench on D that explains tau_ext (least squares through J^T), N."""
@@ -405,6 +410,7 @@ class InsertPart(Skill):
         tr.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1) for _ in range(d)])
         period = 1.0 / cfg.command_rate_hz
         m = robot.measure()
+        self._warm_up(H_AD, m)
         t0 = m.t
         if self.camera is not None and cfg.init_from_camera:
             m = self._init_from_camera(robot, est, m, rng)
