@@ -63,6 +63,61 @@ def test_stall_rule_passes_a_point_behind_a_contact():
     assert exe.l == 1
 
 
+def test_points_already_reached_are_taken_in_one_cycle_unless_alg6_as_printed():
+    dense = ObjectCentricPath(np.stack([T(0, 0, 0.02 - 0.002 * k) for k in range(11)]))  # 2 mm apart
+    exe = AdaptivePathExecutor(dense, stall_s=None)
+    H = exe.next_target(np.eye(4), T(0, 0, 0.02))
+    assert exe.l == 3 and np.isclose(H[2, 3], 0.014)  # points 0-2 lie within 5 mm: the first beyond is the target
+    printed = AdaptivePathExecutor(dense, stall_s=None, take_reached=False, walk_blocked=False)
+    printed.next_target(np.eye(4), T(0, 0, 0.02))
+    assert printed.l == 1
+
+
+def test_a_stuck_part_walks_the_points_no_farther_than_the_one_it_stalled_at():
+    """T-bar's way back from the push point: a jammed peg is as far from each of those points as from the
+    push point, so each one after the stall takes one cycle, not stall_s; a farther point waits stall_s."""
+    pts = [T(0.010, 0, 0), T(0.008, 0, 0), T(0.006, 0, 0), T(0.004, 0, 0), T(-0.004, 0, 0), T(-0.006, 0, 0)]
+    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0)
+    H_stuck = T(-0.001, 0, 0.006)  # 12.5 mm from point 0, 7.8 mm from point 3, 7.0 and 8.1 mm from 4 and 5
+    t = 0.0
+    while exe.l == 0:
+        exe.next_target(np.eye(4), H_stuck, t=t)
+        t += 0.2
+    assert 1.0 <= t <= 1.3 and exe.n_stalled == 1
+    for k in (2, 3, 4, 5):  # one per cycle: points 1-4 are no farther than point 0 was
+        exe.next_target(np.eye(4), H_stuck, t=t)
+        t += 0.2
+        assert exe.l == k
+    # A farther point (31 mm) is not walked: it waits stall_s on the stall rule's clock, from the walk's end.
+    walk = AdaptivePathExecutor(ObjectCentricPath(np.stack([pts[0], pts[3], T(0.03, 0, 0), T(0.03, 0, -0.01)])),
+                                stall_s=1.0)
+    t, t_far = 0.0, None
+    while walk.l < 3:
+        walk.next_target(np.eye(4), H_stuck, t=t)
+        if walk.l == 2 and t_far is None:
+            t_far = t
+        t += 0.2
+    assert t - t_far >= 1.0
+
+
+def test_a_part_that_moves_again_ends_the_walk():
+    pts = [T(0.010, 0, 0), T(0.008, 0, 0), T(0.006, 0, 0)]
+    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0)
+    H_stuck = T(-0.001, 0, 0.006)
+    t = 0.0
+    while exe.l == 0:
+        exe.next_target(np.eye(4), H_stuck, t=t)
+        t += 0.2
+    exe.next_target(np.eye(4), T(0.002, 0, 0.006), t=t)  # moved 3 mm towards the points in one cycle
+    assert exe.l == 1
+
+
+def test_press_goes_to_the_last_point():
+    exe = AdaptivePathExecutor(straight_path(), stall_s=None)
+    exe.press()
+    assert exe.at_last_point and np.allclose(exe.next_target(np.eye(4), T(0, 0, 0.0)), straight_path().H_CD[-1])
+
+
 def test_locally_guided_step_matches_eq_8_9_for_translations():
     """With no rotations, H_BD* = H_BD + (C-hat - C*): the peg takes the best hypothesis' relative pose."""
     rng = np.random.default_rng(0)

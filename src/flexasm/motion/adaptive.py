@@ -113,6 +113,15 @@ class AdaptivePathExecutor:
     # is 2 mm per stall_s; measured: stuck at T-bar's push point for 20 s, every run), so its pose is
     # taken relative to the estimated hole instead.
     stall_relative: bool = False
+    # flexasm's additions, for time. take_reached: in free space, every point already within d_T,max /
+    # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm to
+    # 10 mm/s; the set-point then leads the measured pose by up to d_T,max plus one point). walk_blocked: after a stall,
+    # the following points that lie no farther from the measured pose (in tolerances) than the one it
+    # stalled at are taken one per cycle while the part stays stuck (moves less than stall_m a cycle).
+    # Measured, round peg at T-bar's push: 1 s on each 2 mm point back to the axis, 8 s in all, the peg
+    # jammed at 10 deg the whole time. False, False: Alg. 6 as printed.
+    take_reached: bool = True
+    walk_blocked: bool = True
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule
 
@@ -122,18 +131,42 @@ class AdaptivePathExecutor:
         if self.stall_s is not None and not self.stall_s > 0:
             raise ConfigError("stall_s", self.stall_s, "must be > 0 or None")
         self._anchor: tuple[float, np.ndarray] | None = None  # (t, H_BD) when the last motion was seen
+        self._blocked: float | None = None  # after a stall: how far (in tolerances) the point it stalled at was
+        self._walk_from: np.ndarray | None = None  # ... and the pose it was at the last cycle
 
-    def _stalled(self, t: float | None, H_BD: np.ndarray) -> bool:
+    def _still(self, t: float | None, H_BD: np.ndarray) -> bool:
+        """Whether the part has not moved since the anchor; a motion (or no anchor) sets it here and now."""
         if self.stall_s is None or t is None:
             return False
-        if self._anchor is None:
-            self._anchor = (t, H_BD)
+        if self._anchor is not None:
+            d_T, d_R = distances(H_BD, self._anchor[1])
+            if d_T <= self.stall_m and d_R <= self.stall_rad:
+                return True
+        self._anchor = (t, H_BD)
+        return False
+
+    def _stalled(self, t: float | None, H_BD: np.ndarray) -> bool:
+        return self._still(t, H_BD) and t - self._anchor[0] >= self.stall_s
+
+    def _walking(self, H_BD: np.ndarray) -> bool:
+        """After a stall, whether the part is still stuck: it moved less than stall_m since the last cycle. A
+        position, not the pose: a round peg jammed sideways still turns about its axis with T-bar's twist."""
+        if not self.walk_blocked or self._blocked is None:
             return False
-        d_T, d_R = distances(H_BD, self._anchor[1])
-        if d_T > self.stall_m or d_R > self.stall_rad:
-            self._anchor = (t, H_BD)
-            return False
-        return t - self._anchor[0] >= self.stall_s
+        moved = float(np.linalg.norm(H_BD[:3, 3] - self._walk_from[:3, 3]))
+        self._walk_from = H_BD
+        if moved > self.stall_m:
+            self._blocked = None  # it moves: free again
+        return self._blocked is not None
+
+    def _in_tolerances(self, d_T: float, d_R: float) -> float:
+        return max(d_T / self.d_T_max, d_R / self.d_R_max)
+
+    def press(self) -> None:
+        """Go to the last point at once (at the estimated goal: the points between it and the press below the
+        bottom would each wait for the stall rule; measured 2-3 s on the round peg)."""
+        self.l = len(self.path) - 1
+        self._anchor, self._blocked = None, None
 
     @property
     def H_CT_goal(self) -> np.ndarray:
@@ -144,20 +177,33 @@ class AdaptivePathExecutor:
         return self.l == len(self.path) - 1
 
     def next_target(self, H_BC_hat: np.ndarray, H_BD: np.ndarray, H_BC_i: np.ndarray | None = None,
-                    t: float | None = None, approach: bool = False) -> np.ndarray:
+                    t: float | None = None, approach: bool = False, free: bool = True) -> np.ndarray:
         """One cycle of Alg. 6 after the estimation step: the commanded pose `H_BD,d`.
 
         H_BD: the measured pose of D (forward kinematics); H_BC_i: the particles as hole poses, needed
         only with a local generator; t: the measurement time, for the stall rule; approach: with a local
-        generator, its step straight towards the estimated path point instead of Alg. 7's.
+        generator, its step straight towards the estimated path point instead of Alg. 7's; free: no contact
+        (take_reached applies only then).
         """
         H_CD_hat = se3.inv(H_BC_hat) @ H_BD
-        d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
-        reached = d_T < self.d_T_max and d_R < self.d_R_max
-        if not self.at_last_point and (reached or self._stalled(t, H_CD_hat if self.stall_relative else H_BD)):
-            self.n_stalled += not reached
-            self._anchor = None
-            self.l += 1  # reached: schedule the next point (line 13-14)
+        H_moved = H_CD_hat if self.stall_relative else H_BD  # what the stall rule watches
+        while not self.at_last_point:
+            d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
+            if d_T < self.d_T_max and d_R < self.d_R_max:  # reached: schedule the next point (line 13-14)
+                self.l += 1
+                self._anchor, self._blocked = None, None
+                if self.take_reached and free:
+                    continue
+            elif self._walking(H_moved) and self._in_tolerances(d_T, d_R) <= self._blocked:
+                self.l += 1  # no farther than the point it stalled at, and still stuck: blocked as well
+                self.n_stalled += 1
+                self._anchor = None
+            elif self._stalled(t, H_moved):
+                self.n_stalled += 1
+                self._blocked, self._walk_from = self._in_tolerances(d_T, d_R), H_moved
+                self._anchor = None  # a farther point waits stall_s again
+                self.l += 1
+            break
         H_CT_l = self.path.H_CD[self.l]
         if self.local is None or H_BC_i is None:
             return H_BC_hat @ H_CT_l  # COMPUTENEXTMOTION: the path point placed at the estimate

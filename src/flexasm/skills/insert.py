@@ -114,6 +114,11 @@ class InsertConfig:
     # start, the peg wandered 35 mm sideways onto the top face before it first touched. None: Alg. 7 from
     # the start.
     approach_force: float | None = 5.0  # N
+    # N: below this measured contact force the arm is in free space, and the path executor takes every point
+    # it has reached at once (`AdaptivePathExecutor.take_reached`); in contact one point per command, as in
+    # Alg. 6 (measured, lockstep, the profile from (1.5, -1) mm: taken in contact too, it ended 3.4 mm beside
+    # the slot, 20 s stuck). None: one point per command everywhere.
+    free_force: float | None = 5.0
     # m: the path's first point is moved back along its first segment until the held part's lowest point
     # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`,
     # not in the papers: T-bar was written for the +-5 mm left after vision). Parts whose lowest edge spans
@@ -181,8 +186,10 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
-        if self.approach_force is not None and not (np.isfinite(self.approach_force) and self.approach_force > 0):
-            raise ConfigError("approach_force", self.approach_force, "must be null or a finite force > 0 in N")
+        for name in ("approach_force", "free_force"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be null or a finite force > 0 in N")
         if self.touchdown_margin is not None and not (np.isfinite(self.touchdown_margin) and self.touchdown_margin >= 0):
             raise ConfigError("touchdown_margin", self.touchdown_margin, "must be null or a finite length >= 0 in m")
         if self.filter_rate_hz is not None and not (np.isfinite(self.filter_rate_hz) and self.filter_rate_hz > 0):
@@ -457,6 +464,9 @@ class InsertPart(Skill):
             rot = float(se3.rotation_distance(H_BD[:3, :3], H_BT_hat[:3, :3]))
             if diag is not None:
                 spread = float(np.max(est.evaluator.state.position(diag.spread[None])))
+            if (dist < cfg.goal_tolerance and rot < cfg.goal_rotation_tolerance and not exe.at_last_point
+                    and retreat_until is None and check is None):
+                exe.press()  # at the estimated goal: what is left of the path is the press below the bottom
             steps += 1
             if mode is not SkillMode.OBSERVE and m.t + 1e-9 >= next_cmd and steps > cfg.wait_steps:
                 if retreat_until is not None:
@@ -465,8 +475,9 @@ class InsertPart(Skill):
                     # contacts move the estimate: measured 0.06 -> 0.7 mm); a moving one: where it is now
                     target = check.target(m.t, H_BC_hat if exe.stall_relative else check.H_BC0)
                 else:
+                    free = cfg.free_force is not None and self._contact_force(est, m) < cfg.free_force
                     target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t,
-                                             approach=approaching)
+                                             approach=approaching, free=free)
                 robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
                 n_cmd += 1
                 next_cmd += period
