@@ -77,7 +77,7 @@ def test_a_stuck_part_walks_the_points_no_farther_than_the_one_it_stalled_at():
     """T-bar's way back from the push point: a jammed peg is as far from each of those points as from the
     push point, so each one after the stall takes one cycle, not stall_s; a farther point waits stall_s."""
     pts = [T(0.010, 0, 0), T(0.008, 0, 0), T(0.006, 0, 0), T(0.004, 0, 0), T(-0.004, 0, 0), T(-0.006, 0, 0)]
-    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0)
+    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0, walk_blocked=True)
     H_stuck = T(-0.001, 0, 0.006)  # 12.5 mm from point 0, 7.8 mm from point 3, 7.0 and 8.1 mm from 4 and 5
     t = 0.0
     while exe.l == 0:
@@ -90,7 +90,7 @@ def test_a_stuck_part_walks_the_points_no_farther_than_the_one_it_stalled_at():
         assert exe.l == k
     # A farther point (31 mm) is not walked: it waits stall_s on the stall rule's clock, from the walk's end.
     walk = AdaptivePathExecutor(ObjectCentricPath(np.stack([pts[0], pts[3], T(0.03, 0, 0), T(0.03, 0, -0.01)])),
-                                stall_s=1.0)
+                                stall_s=1.0, walk_blocked=True)
     t, t_far = 0.0, None
     while walk.l < 3:
         walk.next_target(np.eye(4), H_stuck, t=t)
@@ -102,7 +102,7 @@ def test_a_stuck_part_walks_the_points_no_farther_than_the_one_it_stalled_at():
 
 def test_a_part_that_moves_again_ends_the_walk():
     pts = [T(0.010, 0, 0), T(0.008, 0, 0), T(0.006, 0, 0)]
-    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0)
+    exe = AdaptivePathExecutor(ObjectCentricPath(np.stack(pts)), stall_s=1.0, walk_blocked=True)
     H_stuck = T(-0.001, 0, 0.006)
     t = 0.0
     while exe.l == 0:

@@ -72,7 +72,8 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # the 33 Hz likelihood counts one standing contact's correlated torques as independent and the cloud
         # settles across the top face where nothing was observed. Measured (session 8, realtime): 17/25 twice
         # against 12/25 twice at 33 Hz; locally guided at 6.67 Hz 3/25 and 4/25 against 6-9/25 (not used).
-        ovr = {"filter_rate_hz": 6.67} if strategy == "tilt-and-align" else {}
+        # The jammed peg walks T-bar's way back from the push point (InsertConfig.walk_blocked, session 11).
+        ovr = {"filter_rate_hz": 6.67, "walk_blocked": True} if strategy == "tilt-and-align" else {}
         cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
     if "profile" in which:

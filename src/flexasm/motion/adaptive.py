@@ -114,14 +114,15 @@ class AdaptivePathExecutor:
     # taken relative to the estimated hole instead.
     stall_relative: bool = False
     # flexasm's additions, for time. take_reached: in free space, every point already within d_T,max /
-    # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm to
-    # 10 mm/s; the set-point then leads the measured pose by up to d_T,max plus one point). walk_blocked: after a stall,
-    # the following points that lie no farther from the measured pose (in tolerances) than the one it
-    # stalled at are taken one per cycle while the part stays stuck (moves less than stall_m a cycle).
-    # Measured, round peg at T-bar's push: 1 s on each 2 mm point back to the axis, 8 s in all, the peg
-    # jammed at 10 deg the whole time. False, False: Alg. 6 as printed.
+    # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm
+    # to 10 mm/s; the set-point then leads the measured pose by up to d_T,max plus one point).
+    # walk_blocked: after a stall, the following points that lie no farther from the measured pose (in
+    # tolerances) than the one it stalled at are taken one per cycle while the part stays stuck (moves less
+    # than stall_m a cycle). Measured, round peg at T-bar's push: 1 s on each 2 mm point back to the axis,
+    # 8 s in all, the peg jammed at 10 deg the whole time (off by default: `InsertConfig.walk_blocked`).
+    # False, False: Alg. 6 as printed.
     take_reached: bool = True
-    walk_blocked: bool = True
+    walk_blocked: bool = False
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule
 

@@ -119,6 +119,12 @@ class InsertConfig:
     # Alg. 6 (measured, lockstep, the profile from (1.5, -1) mm: taken in contact too, it ended 3.4 mm beside
     # the slot, 20 s stuck). None: one point per command everywhere.
     free_force: float | None = 5.0
+    # After a stall, walk the following points that are no farther one per command while the part stays
+    # stuck (`AdaptivePathExecutor.walk_blocked`). Measured (session 11, realtime, tilt-and-align): the round
+    # grid +-20 mm 25/25 and 24/25 in 32.5 and 25.0 s with it (a jammed peg at T-bar's push spent 8 s on the
+    # way back to the axis without); the profile 17/20 twice with it, 19/20 without (43.5 s): the profile's
+    # slow way back is where it slides onto the slot. Off by default; the round grid turns it on.
+    walk_blocked: bool = False
     # m: the path's first point is moved back along its first segment until the held part's lowest point
     # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`,
     # not in the papers: T-bar was written for the +-5 mm left after vision). Parts whose lowest edge spans
@@ -411,7 +417,8 @@ class InsertPart(Skill):
                                camera=self.camera)
         local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
         exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
-                                   stall_relative=self.estimator_config.state == "constant-velocity")
+                                   stall_relative=self.estimator_config.state == "constant-velocity",
+                                   walk_blocked=cfg.walk_blocked)
         tr = self.trace = InsertTrace()
         d = est.evaluator.state.dim
         tr.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1) for _ in range(d)])
@@ -446,7 +453,7 @@ class InsertPart(Skill):
                 if not (use_camera and m.detections):
                     est.respread(cfg.retry_keep, rng)
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
-                                           stall_relative=exe.stall_relative)
+                                           stall_relative=exe.stall_relative, walk_blocked=cfg.walk_blocked)
                 retreat_until, best, t_best, stall_checked = None, np.inf, m.t, False
                 approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
             if approaching and retreat_until is None and self._contact_force(est, m) > cfg.approach_force:
