@@ -76,7 +76,7 @@ def profile_model(cache_dir) -> ContactModel:
 def ref_query(model: ContactModel, H):
     vm, ps = model.voxelmap, model.pointshell
     return reference.query(H, vm.values, vm.origin, vm.spacing, ps.points, ps.normals, model.stiffness,
-                           model.deepest_tol)
+                           model.deepest_tol, model.application)
 
 
 # --------------------------------------------------------------------------- kernels vs reference
@@ -97,9 +97,11 @@ def check_against_reference(model: ContactModel, H):
     return res, d
 
 
+@pytest.mark.parametrize("application", ["deepest", "pressure"])
 @pytest.mark.parametrize("which", ["round", "profile"])
-def test_kernel_matches_reference(which, round_model, profile_model):
+def test_kernel_matches_reference(which, application, round_model, profile_model):
     model = round_model if which == "round" else profile_model
+    model = ContactModel(model.voxelmap, model.pointshell, application=application)
     rng = np.random.default_rng(1)
     if which == "round":
         H = peg_poses(rng, 300)
@@ -389,6 +391,26 @@ def test_tilted_cylinder_rim_contact_moment(slab):
     np.testing.assert_allclose(res.wrench_D[3:], m_analytic, atol=0.03)
 
 
+def test_pressure_centre_of_a_face_half_over_an_edge(slab):
+    """A 20 x 20 mm face pressed 1 mm onto the block, 15 of its 20 mm in x over the block (x in [15, 30] mm of C),
+    tilted 0.2 deg so that its overhanging side is the lower. The block holds it up where they overlap:
+    the pressure centre is the overlap's centroid (x = 22.5 mm, -2.5 mm in D), the deepest point lies
+    at the block's edge; the force is the same either way."""
+    box = trimesh.creation.box((0.02, 0.02, 0.01), translation(0, 0, 0.005))
+    shell = PointShell.from_mesh(box, 1 * MM)
+    H = translation(0.025, 0.0, -1 * MM) @ rot_y(np.deg2rad(0.2))
+    deepest = ContactModel(slab, shell).query(H)
+    pressure = ContactModel(slab, shell, application="pressure").query(H)
+    np.testing.assert_allclose(pressure.wrench_D[:3], deepest.wrench_D[:3], atol=1e-12)
+    assert pressure.distance == deepest.distance and pressure.state == ContactState.CONTACT
+    assert deepest.deepest_point[0] > 2 * MM  # beside the block's edge (x = 30 mm of C, +5 mm in D)
+    np.testing.assert_allclose(pressure.deepest_point[:2], [-2.5 * MM, 0.0], atol=0.7 * MM)
+    for res in (deepest, pressure):
+        np.testing.assert_allclose(res.wrench_D[3:], np.cross(res.deepest_point, res.wrench_D[:3]), atol=1e-12)
+    free = ContactModel(slab, shell, application="pressure").query(translation(0.025, 0.0, 0.5 * MM))
+    assert free.state == ContactState.FREE and np.all(free.wrench_D == 0)  # free: as before
+
+
 def test_box_pressed_into_a_cylinder_side(cache_dir):
     """A box face 1 mm inside a vertical 30 mm-radius cylinder: d = 1 mm, force radial (+x)."""
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.04, sections=256, transform=translation(0, 0, -0.02))
@@ -496,6 +518,8 @@ def test_impossible_parameters_are_refused(round_model):
         PointShell.from_mesh(trimesh.creation.box((0.01, 0.01, 0.01)), -1.0)
     with pytest.raises(ConfigError, match="voxelmap_C"):
         ContactModel(ps, ps)
+    with pytest.raises(ConfigError, match="application"):
+        ContactModel(vm, ps, application="centroid")
 
 
 def test_coarse_resolution_warning(round_model, caplog):

@@ -30,6 +30,7 @@ from flexasm.geometry.parts import (
     round_peg,
     square_hole,
     square_peg,
+    translation,
 )
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -538,3 +539,51 @@ def test_real_mesh_loads_and_gets_a_coacd_decomposition(tmp_path):
     assert len(q.collision) == len(p.collision)
     for a, b in zip(p.collision, q.collision):
         np.testing.assert_array_equal(a.vertices, b.vertices)
+
+
+# --------------------------------------------------------------------------- rotational symmetry
+
+
+def test_axisymmetry_is_found_from_the_mesh():
+    """A round peg maps onto itself turned about its axis; a square peg, a profile, a peg whose axis is not D's z,
+    and a round peg with a 0.5 mm flat do not (the oracle: the shapes as built)."""
+    from flexasm.geometry.symmetry import is_axisymmetric
+
+    assert is_axisymmetric(round_peg().mesh)
+    assert is_axisymmetric(round_peg(diameter=0.079).mesh)
+    assert not is_axisymmetric(square_peg().mesh)
+    assert not is_axisymmetric(aluminium_profile().mesh)
+    off_axis = round_peg().mesh.copy().apply_translation([2e-3, 0.0, 0.0])
+    assert not is_axisymmetric(off_axis)
+    assert is_axisymmetric(off_axis, translation(2e-3, 0.0, 0.0))  # ... about its own axis it is
+    a = np.linspace(0, 2 * np.pi, 256, endpoint=False)
+    ring = np.c_[np.minimum(0.03 * np.cos(a), 0.0295), 0.03 * np.sin(a)]  # a 30 mm circle, cut 0.5 mm flat at +x
+    flat = trimesh.convex.convex_hull(np.vstack([np.c_[ring, np.zeros(256)], np.c_[ring, np.full(256, 0.05)]]))
+    assert not is_axisymmetric(flat)
+    with pytest.raises(ConfigError, match="tol"):
+        is_axisymmetric(round_peg().mesh, tol=0.0)
+
+
+def test_tilt_and_turn_split_a_rotation():
+    from flexasm.geometry.se3 import exp_so3
+    from flexasm.geometry.symmetry import tilt_and_turn
+
+    Rz = exp_so3(np.array([0.0, 0.0, np.deg2rad(30.0)]))
+    Rx = exp_so3(np.array([np.deg2rad(2.0), 0.0, 0.0]))
+    tilt, turn = tilt_and_turn(Rx @ Rz)
+    assert np.rad2deg(tilt) == pytest.approx(2.0, abs=1e-9) and np.rad2deg(turn) == pytest.approx(30.0, abs=1e-6)
+    tilt, turn = tilt_and_turn(Rz)
+    assert tilt == pytest.approx(0.0, abs=1e-7) and np.rad2deg(turn) == pytest.approx(30.0, abs=1e-6)
+    tilt, turn = tilt_and_turn(np.diag([1.0, -1.0, -1.0]))  # upside down
+    assert np.rad2deg(tilt) == pytest.approx(180.0)
+
+
+def test_a_round_pegs_turn_about_its_axis_is_no_assembly_error():
+    from flexasm.geometry.se3 import exp_so3, make_pose
+    from flexasm.sim.run import pose_error
+
+    H_BD = make_pose(exp_so3(np.array([np.deg2rad(0.5), 0.0, 0.0])) @ exp_so3(np.array([0.0, 0.0, np.deg2rad(20.0)])),
+                     np.array([0.0, 0.0, 0.001]))
+    e_p, e_r = pose_error(np.eye(4), np.eye(4), H_BD, axisymmetric=True)
+    assert e_p == pytest.approx(1.0) and e_r == pytest.approx(0.5, abs=1e-6)  # the tilt alone
+    assert pose_error(np.eye(4), np.eye(4), H_BD)[1] > 20.0  # the whole rotation otherwise

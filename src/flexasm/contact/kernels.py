@@ -154,8 +154,12 @@ def first_bad_pose(H, tol):
 
 @njit(fastmath=True, cache=True)
 def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-               cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, cl_bound, visited, leaf_max, phi):
+               cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max,
+               phi):
     """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
+
+    Q is the deepest point, or with `pressure` (in contact) the penetration-weighted centroid of the
+    penetrating points: every point with phi >= 0 is looked up either way (see below), so both are exact.
 
     Which leaves and clusters may be skipped: with dmax the deepest value
     found so far, one whose bound is below
@@ -188,6 +192,10 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     fx = 0.0
     fy = 0.0
     fz = 0.0
+    cx = 0.0  # penetration-weighted sums of the points, for the pressure centre
+    cy = 0.0
+    cz = 0.0
+    sw = 0.0
     skipped = -np.inf
     n_eval = 0
     n_vis = 0
@@ -243,12 +251,25 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
                 fx -= w * normals[j, 0]
                 fy -= w * normals[j, 1]
                 fz -= w * normals[j, 2]
+                cx += w * x
+                cy += w * y
+                cz += w * z
+                sw += w
             leaf_max[leaf] = m
             dmax = max(dmax, m)
             n_eval += leaf_start[leaf + 1] - leaf_start[leaf]
 
     if n_eval == 0:  # every leaf culled: all points farther than the margin
         return skipped, 0.0, 0.0, 0.0, cl_c[k_best, 0], cl_c[k_best, 1], cl_c[k_best, 2], 0
+    if pressure and dmax > 0.0 and sw > 0.0:
+        qx = cx / sw
+        qy = cy / sw
+        qz = cz / sw
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm == 0.0:
+            return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
+        s = stiffness * dmax / norm
+        return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
     # deepest point Q: centroid of the points within deepest_tol of the deepest (ties of flat contacts)
     qx = 0.0
@@ -280,8 +301,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
 
 @njit(fastmath=True, cache=True)
 def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, dist, wrench, deepest, state,
-                 evaluated):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
+                 state, evaluated):
     cl_bound = np.empty(cl_c.shape[0])
     visited = np.empty(cl_c.shape[0], np.int64)
     leaf_max = np.empty(leaf_c.shape[0])
@@ -290,7 +311,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
     for i in range(lo, hi):
         d, fx, fy, fz, qx, qy, qz, ne = _query_one(
             H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, cl_bound, visited, leaf_max, phi)
+            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi)
         dist[i] = d
         state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
@@ -307,7 +328,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
 
 @njit(fastmath=True, cache=True)
 def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t):
     """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
     n = H.shape[0]
     dist = np.empty(n)
@@ -316,21 +337,22 @@ def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, l
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, dist, wrench, deepest, state,
-                 evaluated)
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
+                 state, evaluated)
     return dist, wrench, deepest, state, evaluated
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, d_t, n_chunks):
+          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, n_chunks):
     """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
 
     grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
     map of C. points, normals (P, 3): the shell of D, sorted by leaf;
     leaf_start (L + 1,) the leaves' point offsets, leaf_c (L, 3), leaf_r,
     leaf_s (L,); cl_leaf (K + 1,) the clusters' leaf offsets, cl_c (K, 3),
-    cl_r, cl_s (K,). d_t: the invalid depth of eq. 3.19. n_chunks: the poses
+    cl_r, cl_s (K,). pressure: the force acts at the pressure centre instead of the deepest point (see
+    `_query_one`). d_t: the invalid depth of eq. 3.19. n_chunks: the poses
     go in this many chunks (a few per thread, as query costs vary), each with
     its own scratch arrays. Returns dist (N,), wrench (N, 6) linear-first
     (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
@@ -347,7 +369,7 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     for c in prange(n_chunks):
         _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
                      leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, d_t, dist, wrench, deepest, state, evaluated)
+                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated)
     return dist, wrench, deepest, state, evaluated
 
 

@@ -16,6 +16,12 @@ of D in C:
   `deepest_tol` of the deepest one (flat contacts have many equally deep
   points; one of them at random would give an arbitrary moment). When free,
   the closest point(s) (approximate, a cluster centre, when d < -cull_margin).
+  With `application="pressure"` (not the dissertation's), in contact Q is
+  instead the pressure centre sum_i d_i p_i / sum_i d_i of the penetrating
+  points: a flat face resting on a face of C is held up wherever the two
+  overlap, and the deepest point (one edge of that region, as the measured
+  pose tilts the face by a fraction of a degree) puts the moment on the
+  wrong side of it.
 
 `classify(H_CD)` gives the state alone, the same as `query(H_CD).state`,
 with early exit: the Gaussian sampler and the bridge test need only the
@@ -57,6 +63,7 @@ STIFFNESS_DEFAULT = 25000.0  # N/m, Publication 4 Table 1
 D_T_DEFAULT = 2.0e-3  # m, Publication 4 Table 1
 CULL_MARGIN_DEFAULT = 1.0e-3  # m; distances are exact from -1 mm up (the likelihoods need the sign and d > d_t)
 DEEPEST_TOL_DEFAULT = 1.0e-5  # m; points within 0.01 mm of the deepest share Q (ties of flat contacts)
+APPLICATIONS = ("deepest", "pressure")  # where the contact force acts (module doc)
 _SERIAL_BELOW = 16  # poses; fewer run on the calling thread (a parallel launch costs more)
 _RIGID_TOL = 1e-6  # max |R^T R - I| and |last row - (0 0 0 1)| accepted
 
@@ -107,7 +114,7 @@ class ContactModel:
     def __init__(self, voxelmap_C: VoxelMap, pointshell_D: PointShell, stiffness: float = STIFFNESS_DEFAULT,
                  d_t: float = D_T_DEFAULT, cull_margin: float = CULL_MARGIN_DEFAULT,
                  deepest_tol: float = DEEPEST_TOL_DEFAULT, expected_clearance: float | None = None,
-                 num_threads: int | None = None):
+                 num_threads: int | None = None, application: str = "deepest"):
         if not isinstance(voxelmap_C, VoxelMap):
             raise ConfigError("voxelmap_C", type(voxelmap_C).__name__, "expected a VoxelMap")
         if not isinstance(pointshell_D, PointShell):
@@ -118,6 +125,9 @@ class ContactModel:
         for name, v in (("cull_margin", cull_margin), ("deepest_tol", deepest_tol)):
             if not (isinstance(v, numbers.Real) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"ContactModel.{name}", v, "must be a non-negative finite length in metres")
+        if application not in APPLICATIONS:
+            raise ConfigError("ContactModel.application", application, f"must be one of {', '.join(APPLICATIONS)}")
+        self.application = application
         self.voxelmap = voxelmap_C
         self.pointshell = pointshell_D
         self.stiffness = float(stiffness)
@@ -141,7 +151,8 @@ class ContactModel:
         vm, ps = self.voxelmap, self.pointshell
         args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.normals, ps.leaf_start,
                 ps.leaf_centres, ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres,
-                ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol, self.d_t)
+                ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol,
+                self.application == "pressure", self.d_t)
         if len(H) < _SERIAL_BELOW:
             dist, wrench, deepest, state, evaluated = kernels.query_serial(*args)
         else:

@@ -25,15 +25,21 @@ def sdf(values, origin, spacing, points_C) -> np.ndarray:
     return out - spacing * np.linalg.norm(g - c, axis=-1)
 
 
-def query(H_CD, values, origin, spacing, points, normals, stiffness, deepest_tol):
-    """(distance (N,), wrench (N, 6), deepest (N, 3)) for poses (N, 4, 4), all points looked up."""
+def query(H_CD, values, origin, spacing, points, normals, stiffness, deepest_tol, application="deepest"):
+    """(distance (N,), wrench (N, 6), Q (N, 3)) for poses (N, 4, 4), all points looked up; Q the deepest point,
+    or with application "pressure" in contact the penetration-weighted centroid of the penetrating points."""
     H = np.asarray(H_CD, dtype=np.float64)
     points_C = np.einsum("nij,pj->npi", H[:, :3, :3], points) + H[:, None, :3, 3]  # (N, P, 3)
     phi = sdf(values, origin, spacing, points_C)  # (N, P)
     d = phi.max(axis=1)
     near = phi >= d[:, None] - deepest_tol
     Q = (near[:, :, None] * points[None]).sum(axis=1) / near.sum(axis=1)[:, None]
-    F_P = -(np.clip(phi, 0.0, None)[:, :, None] * normals[None]).sum(axis=1)  # (N, 3)
+    w = np.clip(phi, 0.0, None)
+    if application == "pressure":
+        sw = w.sum(axis=1)
+        centre = (w[:, :, None] * points[None]).sum(axis=1) / np.where(sw > 0, sw, 1.0)[:, None]
+        Q = np.where(((d > 0) & (sw > 0))[:, None], centre, Q)
+    F_P = -(w[:, :, None] * normals[None]).sum(axis=1)  # (N, 3)
     norm = np.linalg.norm(F_P, axis=1)
     ok = (d > 0) & (norm > 0)
     f = np.where(ok[:, None], stiffness * d[:, None] * F_P / np.where(ok, norm, 1.0)[:, None], 0.0)

@@ -79,6 +79,9 @@ class EstimatorConfig:
     # virtual penetration to explain the 30 N of the final push, a bias of the estimate along z
     # (measured: 1.4-1.6 mm; 0.3 mm at 100 kN/m, 0.06 mm at 400 kN/m).
     stiffness: float = 4.0e5
+    # Where the virtual contact force acts (`ContactModel.application`): "deepest", the dissertation's
+    # deepest point, or "pressure", the penetration-weighted centre of the penetrating points.
+    contact_application: Literal["deepest", "pressure"] = "deepest"
     voxel_size: float = 1.0e-3  # m (Publication 2)
     point_spacing: float | None = None  # m; None: the contact model's default for the part
     # m: also points this far apart along the held part's sharp edges (`PointShell.from_mesh`); None: the
@@ -117,6 +120,8 @@ class EstimatorConfig:
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be null or a finite length > 0 in m")
+        if self.contact_application not in ("deepest", "pressure"):
+            raise ConfigError("contact_application", self.contact_application, "must be 'deepest' or 'pressure'")
         if self.point_estimate not in ("mean", "mode"):
             raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
         if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
@@ -212,7 +217,7 @@ def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
     ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}),
                               edge_spacing=cfg.edge_spacing)
-    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t)
+    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application)
 
 
 def draw_prior(cfg: EstimatorConfig, n: int, rng: np.random.Generator, centre=None) -> np.ndarray:

@@ -138,7 +138,10 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
     if writer is not None:
         writer.close()
     gt = robot.latest_ground_truth
-    e_p, e_r = pose_error(gt.H_BC, inst.H_CT, gt.H_BD)
+    e_p, e_r = pose_error(gt.H_BC, inst.H_CT, gt.H_BD, skill.axisymmetric)
+    # the whole rotation too: for a round peg the turn about its axis is no error, but it is reported
+    res.details["final_rotation_with_turn_deg"] = pose_error(gt.H_BC, inst.H_CT, gt.H_BD)[1]
+    res.details["axisymmetric"] = skill.axisymmetric
     H_BC_hat = np.asarray(res.details["H_BC_hat"])
     e_est = 1e3 * float(np.linalg.norm(H_BC_hat[:3, 3] - gt.H_BC[:3, 3]))
     success = res.succeeded and e_p < POSITION_TOL_MM and e_r < ROTATION_TOL_DEG

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from flexasm.geometry import se3
+from flexasm.geometry.symmetry import tilt_and_turn
 from flexasm.robot.interface import Measurement
 from flexasm.sim.robot import GroundTruth, SimRobot
 from flexasm.sim.scenarios import ScenarioInstance, get_scenario
@@ -55,10 +56,12 @@ class Trace:
     contact_force_n: list[float]
 
 
-def pose_error(H_BC: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> tuple[float, float]:
-    """Position (mm) and rotation (deg) error of D against the goal T."""
+def pose_error(H_BC: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray, axisymmetric: bool = False) -> tuple[float, float]:
+    """Position (mm) and rotation (deg) error of D against the goal T. axisymmetric: the held part is the same
+    however it is turned about D's z axis (`geometry.symmetry`), and its rotation error is the tilt alone."""
     H_TD = se3.inv(H_BC @ H_CT) @ H_BD
-    return 1e3 * float(np.linalg.norm(H_TD[:3, 3])), float(np.rad2deg(se3.rotation_distance(H_TD[:3, :3], np.eye(3))))
+    rot = tilt_and_turn(H_TD[:3, :3])[0] if axisymmetric else se3.rotation_distance(H_TD[:3, :3], np.eye(3))
+    return 1e3 * float(np.linalg.norm(H_TD[:3, 3])), float(np.rad2deg(rot))
 
 
 def run_scenario(name: str, offset_mm_deg=(0, 0, 0, 0, 0, 0), seed: int = 0, record: Path | None = None,

@@ -23,6 +23,7 @@ from flexasm.errors import ConfigError
 from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
 from flexasm.geometry import se3
 from flexasm.geometry.parts import Part
+from flexasm.geometry.symmetry import is_axisymmetric, tilt_and_turn
 from flexasm.motion.adaptive import AdaptivePathExecutor, LocallyGuidedGenerator
 from flexasm.motion.path import ObjectCentricPath, tilt_and_align_path
 from flexasm.robot.interface import ImpedanceCommand, Measurement, Oscillation, RobotInterface, RobotStatus
@@ -330,6 +331,9 @@ class InsertPart(Skill):
         self.path = path.interpolated() if len(path) > 1 else path
         self.seed = seed
         self.trace = InsertTrace()
+        # A held part that is the same however it is turned about D's z axis (a round peg): its turn about the
+        # axis is no error, so the goal's rotation tolerance applies to its tilt alone (`geometry.symmetry`).
+        self.axisymmetric = is_axisymmetric(held.mesh)
 
     def _led(self, path: ObjectCentricPath, margin: float) -> ObjectCentricPath:
         """The path with its first point moved back so that the part meets the entrance inside the opening
@@ -468,7 +472,8 @@ class InsertPart(Skill):
             H_BD = self.robot_model.fk(m.q, H_AD)
             H_BT_hat = H_BC_hat @ self.H_CT
             dist = float(np.linalg.norm(H_BD[:3, 3] - H_BT_hat[:3, 3]))
-            rot = float(se3.rotation_distance(H_BD[:3, :3], H_BT_hat[:3, :3]))
+            R_TD = H_BT_hat[:3, :3].T @ H_BD[:3, :3]
+            rot = tilt_and_turn(R_TD)[0] if self.axisymmetric else float(se3.rotation_distance(R_TD, np.eye(3)))
             if diag is not None:
                 spread = float(np.max(est.evaluator.state.position(diag.spread[None])))
             if (dist < cfg.goal_tolerance and rot < cfg.goal_rotation_tolerance and not exe.at_last_point
