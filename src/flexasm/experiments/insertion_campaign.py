@@ -74,7 +74,13 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # against 12/25 twice at 33 Hz; locally guided at 6.67 Hz 3/25 and 4/25 against 6-9/25 (not used).
         # The jammed peg walks T-bar's way back from the push point (InsertConfig.walk_blocked, session 11).
         ovr = {"filter_rate_hz": 6.67, "walk_blocked": True} if strategy == "tilt-and-align" else {}
-        cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr)
+        # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
+        # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole. The contact force at
+        # the pressure centre explains it (the deepest point is one tip of the crescent), and sigma_tau = 1 Nm
+        # (twice the simulated joint noise; the residual at the true hole, force magnitude fitted, is ~0.56 Nm
+        # per joint) lets it count. Measured (session 12, realtime): 15/25 against 9/24 with the defaults.
+        est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
+        cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
     if "profile" in which:
         gx, gy = ((-4.0, -2.0, 0.0, 2.0, 4.0), (-3.0, -1.0, 1.0, 3.0)) if not quick else ((-2.0, 2.0), (-1.0, 1.0))
