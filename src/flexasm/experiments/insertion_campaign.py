@@ -78,7 +78,8 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole. The contact force at
         # the pressure centre explains it (the deepest point is one tip of the crescent), and sigma_tau = 1 Nm
         # (twice the simulated joint noise; the residual at the true hole, force magnitude fitted, is ~0.56 Nm
-        # per joint) lets it count. Measured (session 12, realtime): 15/25 against 9/24 with the defaults.
+        # per joint) lets it count. Measured (session 12, realtime): 15/25 and 11/25 against 9/25 with the defaults
+        # (12/25 with the deepest point at 1 Nm).
         est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
         cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
