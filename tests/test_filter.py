@@ -151,6 +151,29 @@ def test_constant_velocity_noise_with_a_period_wanders_as_fast_per_second_at_any
         ConstantVelocity(sig, period=0.0)
 
 
+def test_constant_velocity_stops_are_a_poisson_process():
+    """Oracle: with stops at rate lambda and no noise, a share exp(-lambda t) still moves after t seconds, and
+    the mean distance covered from rest at speed v is v (1 - exp(-lambda t)) / lambda (each particle moves
+    until its exponentially distributed stop time)."""
+    from flexasm.estimation.propagation import ConstantVelocity
+
+    lam, v, rate, t_end, n = 0.5, 0.01, 33.0, 3.0, 20_000
+    cv = ConstantVelocity(np.zeros(6), dt_default=0.0, stop_rate=lam)
+    X = np.zeros((n, 6))
+    X[:, 3] = v  # yd
+    rng = np.random.default_rng(3)
+    for k in range(int(round(t_end * rate)) + 1):
+        X = cv.propagate(X, Measurement(t=k / rate, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
+    moving = np.mean(X[:, 3] != 0.0)
+    assert moving == pytest.approx(np.exp(-lam * t_end), abs=0.01)
+    # Each step moves by the velocity before the stop is drawn, so a stop takes effect one step late.
+    expected = v * (1 - np.exp(-lam * t_end)) / lam
+    assert X[:, 2].mean() == pytest.approx(expected, rel=0.03)
+    assert np.all(X[:, [1, 5]] == 0.0) and np.all(X[:, 3] >= 0.0)
+    with pytest.raises(ConfigError, match="stop_rate"):
+        ConstantVelocity(np.zeros(6), stop_rate=-1.0)
+
+
 def test_an_update_no_particle_explains_is_rejected_and_counted():
     class Impossible:
         def log_likelihood(self, X, m):

@@ -50,6 +50,11 @@ class PinholeCamera:
         uv[z <= 0] = np.nan
         return uv
 
+    def depth(self, p_B: np.ndarray) -> np.ndarray:
+        """(N,) distances of points in B along the optical axis (z in V)."""
+        H_VB = se3.inv(self.H_BV)
+        return np.atleast_2d(p_B) @ H_VB[2, :3] + H_VB[2, 3]
+
     def in_view(self, uv: np.ndarray) -> np.ndarray:
         return (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
 
@@ -59,6 +64,66 @@ class PinholeCamera:
         d_V = np.column_stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy, np.ones(len(uv))])
         d_B = d_V @ self.H_BV[:3, :3].T
         return self.H_BV[:3, 3].copy(), d_B / np.linalg.norm(d_B, axis=1, keepdims=True)
+
+
+def convex_polygon(uv: np.ndarray) -> np.ndarray:
+    """Counter-clockwise (in pixel coordinates) convex hull (M, 2) of the finite points of uv (N, 2)."""
+    import cv2
+
+    pts = uv[np.all(np.isfinite(uv), axis=1)].astype(np.float32)
+    if len(pts) < 3:
+        return pts.astype(float)
+    return cv2.convexHull(pts, clockwise=False)[:, 0, :].astype(float)
+
+
+def polygon_distance(poly: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Signed distances (N,) of points p (N, 2) to the convex polygon poly (M, 2): positive outside, negative
+    inside (minus the distance to the nearest edge)."""
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    ab = b - a  # (M, 2)
+    ap = p[:, None, :] - a[None]  # (N, M, 2)
+    t = np.clip(np.einsum("nmk,mk->nm", ap, ab) / np.maximum(np.einsum("mk,mk->m", ab, ab), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab[None], axis=2).min(axis=1)
+    cross = ab[None, :, 0] * ap[..., 1] - ab[None, :, 1] * ap[..., 0]  # (N, M): the side of each edge
+    inside = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    return np.where(inside, -d, d)
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    """What the arm's side of the scene hides from the camera: the convex hull of the held part's points
+    projected, together with the same points lifted `column` along B's z (the gripper and the arm above the
+    part, which the camera sees above it). A feature of radius r is hidden when its image disc
+    (r f / depth) comes within `margin_px` of the hull: the detector then finds no whole opening (measured:
+    the rendered detector loses the round hole when the peg's image touches its rim, the peg 60 mm beside
+    it and 100 mm above, well outside Publication 4's 100 px disc)."""
+
+    points_D: np.ndarray  # (K, 3) the held part's points in D (its convex hull's vertices suffice)
+    feature_radius: float  # m, the radius of the detected opening
+    column: float = 0.5  # m
+    margin_px: float = 10.0  # px
+
+    @classmethod
+    def of_points(cls, points_D: np.ndarray, feature_radius: float, **kw) -> "Silhouette":
+        from scipy.spatial import ConvexHull
+
+        pts = np.asarray(points_D, dtype=float)
+        return cls(pts[ConvexHull(pts).vertices], float(feature_radius), **kw)
+
+    def hidden(self, camera: PinholeCamera, H_BD: np.ndarray, p_B: np.ndarray) -> np.ndarray:
+        """(N,) True where a feature centred at p_B (N, 3) would be hidden (or cut) by the silhouette."""
+        q = self.points_D @ H_BD[:3, :3].T + H_BD[:3, 3]
+        poly = convex_polygon(camera.project(np.concatenate([q, q + np.array([0.0, 0.0, self.column])])))
+        uv = camera.project(p_B)
+        if len(poly) < 3:
+            return np.zeros(len(p_B), dtype=bool)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_px = camera.fx * self.feature_radius / camera.depth(p_B)
+        ok = np.all(np.isfinite(uv), axis=1)
+        d = np.full(len(p_B), -np.inf)
+        d[ok] = polygon_distance(poly, uv[ok])
+        return d < r_px + self.margin_px
 
 
 @dataclass
@@ -91,6 +156,9 @@ class VisualLikelihood:
     # the detection is trusted: one within occlusion_px of D's projection (the peg may cut the hole) is
     # ignored, any other weighs every particle (there is one hole, and it was seen there).
     occlusion_rule: str = "particle"
+    # Negative information: None, a particle farther than miss_px from D's projection counts as seen; a
+    # `Silhouette`, one whose opening the held part's and the arm's image leaves whole counts as seen.
+    silhouette: Silhouette | None = None
 
     def __post_init__(self):
         if not self.sigma_px > 0 or not self.occlusion_px >= 0:
@@ -119,7 +187,12 @@ class VisualLikelihood:
             if self.p_miss is None or measurement.frame_t is None:
                 return np.zeros(len(X))
             uv, to_D = self._uv(X, measurement)
-            seen = np.all(np.isfinite(uv), axis=1) & self.camera.in_view(uv) & (to_D > self.miss_px)
+            seen = np.all(np.isfinite(uv), axis=1) & self.camera.in_view(uv)
+            if self.silhouette is None:
+                seen &= to_D > self.miss_px
+            else:
+                ev = self.evaluator
+                seen &= ~self.silhouette.hidden(self.camera, ev.robot.fk(measurement.q, ev.H_AD), self.hole_centres_B(X))
             return np.where(seen, np.log(self.p_miss), 0.0)
         det = measurement.detections[-1]
         uv, to_D = self._uv(X, measurement)

@@ -63,6 +63,8 @@ class EstimatorConfig:
     # 2 mm/s only after 9 s and lagged it by 9 mm at the first touch (square pair, lockstep: failed; per step:
     # tracked, succeeded).
     sigma_v_period: float | None = None
+    # 1/s: rate at which a moving part may stop (`ConstantVelocity.stop_rate`); 0: the paper's constant velocity.
+    stop_rate: float = 0.0
     tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
@@ -71,6 +73,10 @@ class EstimatorConfig:
     # detection tells nothing).
     p_miss: float | None = None
     miss_px: float = 200.0  # px
+    # What counts as seen for the negative information: "disc", a hole centre farther than miss_px from D's
+    # projection; "silhouette", an opening that the image of the held part and the arm above it leaves
+    # whole (`camera.Silhouette`, from the contact model's point shell and opening).
+    miss_rule: Literal["disc", "silhouette"] = "disc"
     # With a camera: share of the particles put on the ray of a detection no particle explains
     # (`camera.SensorResetting`); 0: off (the paper).
     reset_share: float = 0.0
@@ -126,12 +132,16 @@ class EstimatorConfig:
             raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
         if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
             raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
+        if self.miss_rule not in ("disc", "silhouette"):
+            raise ConfigError("miss_rule", self.miss_rule, "must be 'disc' or 'silhouette'")
         if self.occlusion_rule not in ("particle", "detection"):
             raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
         if self.search_period is not None and not (np.isfinite(self.search_period) and self.search_period > 0):
             raise ConfigError("search_period", self.search_period, "must be null or a finite time > 0 in s")
         if self.sigma_v_period is not None and not (np.isfinite(self.sigma_v_period) and self.sigma_v_period > 0):
             raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
+        if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
+            raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
         if self.memory_keyframes is not None and not (isinstance(self.memory_keyframes, int)
@@ -270,7 +280,7 @@ class Estimator:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
-                                           period=cfg.sigma_v_period), prop))
+                                           period=cfg.sigma_v_period, stop_rate=cfg.stop_rate), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s)
         if not cfg.tactile:
@@ -291,8 +301,17 @@ class Estimator:
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
             from flexasm.estimation.camera import VisualLikelihood
 
+            silhouette = None
+            if cfg.miss_rule == "silhouette":
+                from flexasm.estimation.camera import Silhouette
+                from flexasm.motion.touchdown import opening_radius
+
+                # The opening's narrowest radius 0.5 mm below the entrance, over eight directions.
+                r = min(opening_radius(contact.voxelmap.distance, (np.cos(a), np.sin(a)), depth=0.5e-3)
+                        for a in np.linspace(0.0, np.pi, 8, endpoint=False))
+                silhouette = Silhouette.of_points(contact.pointshell.points, r)
             vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.miss_px,
-                                   cfg.occlusion_rule)
+                                   cfg.occlusion_rule, silhouette)
             if cfg.reset_share > 0:
                 from flexasm.estimation.camera import SensorResetting
 

@@ -113,16 +113,26 @@ class ConstantVelocity:
     sqrt(6.6) = 2.6 times as fast per second. With a period the noise of a step of length T is
     sigma sqrt(T / period): a random walk whose spread per second does not depend on the filter's rate.
     None: sigma per step, whatever its length.
+
+    `stop_rate` (1/s, not in Publication 4): a moving part may stop. Each particle's velocity is set to zero
+    with probability 1 - exp(-stop_rate T) per step, a jump process beside the random walk: a carried part
+    that stops while the arm hides it from the camera leaves the constant-velocity prior running on at its
+    last speed (measured: 10 mm/s for 10 s, then standing; the estimate overshot by 20-60 mm), whereas
+    with stops the cloud spreads between "still moving" and "stopped since" until touch or a detection
+    tells them apart. 0: the paper's model.
     """
 
     sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
     dt_default: float = 1.0 / 33.0  # s, used for the first step
     period: float | None = None  # s
+    stop_rate: float = 0.0  # 1/s
 
     def __post_init__(self):
         self.sigma = _sigma(self.sigma, 6, "sigma_x")
         if self.period is not None and not (np.isfinite(self.period) and self.period > 0):
             raise ConfigError("period", self.period, "must be null or a finite time > 0 in s")
+        if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
+            raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
         self._t_prev: float | None = None
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
@@ -134,7 +144,11 @@ class ConstantVelocity:
         out = X.copy()
         out[:, 0::2] += dt * X[:, 1::2]
         scale = 1.0 if self.period is None else np.sqrt(dt / self.period)
-        return out + rng.standard_normal(X.shape) * (self.sigma * scale)
+        out += rng.standard_normal(X.shape) * (self.sigma * scale)
+        if self.stop_rate > 0:
+            stopped = rng.random(len(X)) < -np.expm1(-self.stop_rate * dt)
+            out[np.ix_(stopped, [1, 3, 5])] = 0.0
+        return out
 
 
 @dataclass
