@@ -283,3 +283,16 @@ def _load(path: Path, key: str) -> VoxelMap | None:
         log.warning("voxel map cache %s unreadable (%s: %s); rebuilding", path, type(exc).__name__, exc)
         return None
 
+
+def opening_radius(distance, direction_xy, depth: float = 2e-3, reach: float = 0.15, step: float = 0.5e-3) -> float:
+    """m from C's axis along `direction_xy` to the first material, `depth` below the entrance.
+
+    distance: the environment part's signed distance in C, positive inside (`VoxelMap.distance`). 0 when the
+    axis itself is in the material (no opening), `reach` when nothing is met.
+    """
+    u = np.asarray(direction_xy, dtype=float)
+    u = u / np.linalg.norm(u)
+    r = np.arange(0.0, reach, step)
+    pts = np.stack([r * u[0], r * u[1], np.full_like(r, -depth)], axis=1)
+    inside = np.flatnonzero(np.asarray(distance(pts)) > 0.0)
+    return float(r[inside[0]]) if inside.size else reach

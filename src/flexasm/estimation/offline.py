@@ -304,7 +304,7 @@ class Estimator:
             silhouette = None
             if cfg.miss_rule == "silhouette":
                 from flexasm.estimation.camera import Silhouette
-                from flexasm.motion.touchdown import opening_radius
+                from flexasm.contact.voxelmap import opening_radius
 
                 # The opening's narrowest radius 0.5 mm below the entrance, over eight directions.
                 r = min(opening_radius(contact.voxelmap.distance, (np.cos(a), np.sin(a)), depth=0.5e-3)

@@ -15,26 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexasm.contact.voxelmap import opening_radius  # noqa: F401  (re-exported: the lead's radius)
 from flexasm.motion.path import ObjectCentricPath
 
 # m: the lowest point must meet the entrance this far inside the rim. A round peg tilted 10 deg rests on
 # the arc of its bottom within 2 mm of the lowest point, +-45 deg around it, so the arc, not the point,
 # must clear the rim (session 10, traced: a point 2 mm inside caught the rim and stayed on the top face).
 TOUCHDOWN_MARGIN = 5e-3
-
-
-def opening_radius(distance, direction_xy, depth: float = 2e-3, reach: float = 0.15, step: float = 0.5e-3) -> float:
-    """m from C's axis along `direction_xy` to the first material, `depth` below the entrance.
-
-    distance: the environment part's signed distance in C, positive inside (`VoxelMap.distance`). 0 when the
-    axis itself is in the material (no opening), `reach` when nothing is met.
-    """
-    u = np.asarray(direction_xy, dtype=float)
-    u = u / np.linalg.norm(u)
-    r = np.arange(0.0, reach, step)
-    pts = np.stack([r * u[0], r * u[1], np.full_like(r, -depth)], axis=1)
-    inside = np.flatnonzero(np.asarray(distance(pts)) > 0.0)
-    return float(r[inside[0]]) if inside.size else reach
 
 
 def touchdown_lead(path: ObjectCentricPath, held_vertices: np.ndarray, radius: float, uncertainty_xy,
