@@ -71,7 +71,7 @@ def test_wrong_joint_count_is_refused(recording, tmp_path):
 @pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic"),
                                           ("ess_floor", 1.0), ("ess_floor", 0.0), ("sigma_v_period", -0.2),
                                           ("stop_rate", -0.5), ("stop_rate", float("nan")),
-                                          ("miss_rule", "magic")])
+                                          ("miss_rule", "magic"), ("support_margin", -1e-3)])
 def test_impossible_estimator_settings(field, value):
     with pytest.raises(ConfigError, match=field if field != "n" else "N"):
         EstimatorConfig(**{field: value})
@@ -305,3 +305,33 @@ def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force
         # along the model's force: the floor's, tilted a little by the normals of the peg's bottom rim
         assert np.allclose(xp[:2], x[:2], atol=0.2e-3), xp
     assert np.array_equal(x, [0.3e-3, 0.0, 1e-3])  # the input is not changed
+
+
+def test_support_margin_widens_the_prior_box_across_the_hole_axis_only():
+    """A particle 3 mm beyond the prior's box in x is inside the support with a 5 mm margin, one 3 mm beyond
+    it in z is not; without a margin neither is."""
+    from dataclasses import replace
+
+    from flexasm.estimation.offline import Estimator, build_contact_model
+    from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
+    from flexasm.geometry import parts, se3
+    from flexasm.robot.kinematics import RobotModel
+
+    def box(cfg):
+        contact = build_contact_model(parts.round_peg(), parts.round_hole(), cfg)
+        est = Estimator.create(RobotModel.iiwa14(), np.eye(4), se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06])),
+                               contact, cfg, np.random.default_rng(0))
+        stack = [est.filter.likelihood]
+        while stack:
+            f = stack.pop()
+            if isinstance(f, BoxSupport):
+                return f
+            if isinstance(f, ProductLikelihood):
+                stack.extend(f.factors)
+        raise AssertionError("no BoxSupport")
+
+    base = EstimatorConfig(n=20, init_half_width=(20e-3, 20e-3, 5e-3), init_offset=(0.0, 0.0, 0.0))
+    X = np.array([[23e-3, 0.0, 0.0], [0.0, -23e-3, 0.0], [0.0, 0.0, 8e-3]])
+    m = None
+    assert box(base).log_likelihood(X, m).tolist() == [-np.inf] * 3
+    assert box(replace(base, support_margin=5e-3)).log_likelihood(X, m).tolist() == [0.0, 0.0, -np.inf]

@@ -110,6 +110,13 @@ class EstimatorConfig:
     # A static state's posterior is zero outside its prior's support: the initial box (uniform) or 4 sigma
     # (Gaussian). Not in the papers, whose particles may leave it; False reproduces the papers' filter.
     prior_support: bool = True
+    # m added to the support's half widths in x and y (a static state; the height keeps its box): a hole on
+    # the box's edge or corner, as in Publication 5's grid (+-20 mm offsets in a +-20 mm box), loses the
+    # particles that diffusion and the search move past it (traced, the round grid's (-20, -20) mm: the peg
+    # stood on the hole's axis, tilted, with the estimate 22 mm inside the box). A margin in z as well let
+    # the estimate rise 8 mm while the peg slid on the top face, and the cloud left the box (measured:
+    # estimator_collapsed twice in 25). 0: the prior's own box.
+    support_margin: float = 0.0
 
     def __post_init__(self):
         if self.policy not in POLICIES:
@@ -132,6 +139,8 @@ class EstimatorConfig:
             raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
         if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
             raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
+        if not (np.isfinite(self.support_margin) and self.support_margin >= 0):
+            raise ConfigError("support_margin", self.support_margin, "must be a finite length >= 0 in m")
         if self.miss_rule not in ("disc", "silhouette"):
             raise ConfigError("miss_rule", self.miss_rule, "must be 'disc' or 'silhouette'")
         if self.occlusion_rule not in ("particle", "detection"):
@@ -295,6 +304,8 @@ class Estimator:
             c, h = np.asarray(cfg.init_offset, dtype=float), np.asarray(cfg.init_half_width, dtype=float)
             if cfg.init == "gaussian":
                 h = 4.0 * h
+            if cfg.state != "constant-velocity":
+                h = h + np.r_[np.full(2, cfg.support_margin), np.zeros(len(h) - 2)]  # x, y only
             if cfg.state == "constant-velocity":
                 h = h + np.array([cfg.travel, np.inf, cfg.travel, np.inf, 0.0, np.inf])
             lik = BoxSupport(c - h, c + h) if lik is None else ProductLikelihood((BoxSupport(c - h, c + h), lik))

@@ -81,6 +81,12 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # per joint) lets it count. Measured (session 12, realtime): 15/25 and 11/25 against 9/25 with the defaults
         # (12/25 with the deepest point at 1 Nm).
         est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
+        # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
+        # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25 and 24/25 (24.4, 24.6 s)
+        # against 23/25 (24.0 s) in the same session without it (session 12: 23/25; session 11: 25/25, 24/25);
+        # the corner (-20, -20) succeeded without a retry in both, (-20, 20) still fails.
+        if strategy == "tilt-and-align":
+            est = {"support_margin": 5e-3}
         cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in g for y in g)]
     if "profile" in which:
