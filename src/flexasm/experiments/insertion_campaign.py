@@ -82,9 +82,9 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # (12/25 with the deepest point at 1 Nm).
         est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
         # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
-        # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25 and 24/25 (24.4, 24.6 s)
+        # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25, 24/25 and 25/25 (24.4-24.9 s)
         # against 23/25 (24.0 s) in the same session without it (session 12: 23/25; session 11: 25/25, 24/25);
-        # the corner (-20, -20) succeeded without a retry in both, (-20, 20) still fails.
+        # the corner (-20, -20) succeeded in all three, (-20, 20) in one.
         if strategy == "tilt-and-align":
             est = {"support_margin": 5e-3}
         cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr, estimator=est)
