@@ -73,6 +73,23 @@ def test_points_already_reached_are_taken_in_one_cycle_unless_alg6_as_printed():
     assert printed.l == 1
 
 
+def test_in_contact_reached_points_are_taken_at_once_only_on_the_last_straight_run():
+    # 10 mm across at z = 0 (2 mm points), then 20 mm down the axis (2 mm points).
+    pts = [T(0.010 - 0.002 * k, 0, 0) for k in range(6)] + [T(0, 0, -0.002 * k) for k in range(1, 11)]
+    path = ObjectCentricPath(np.stack(pts))
+    exe = AdaptivePathExecutor(path, stall_s=None)
+    assert exe._final_run == 5  # the last corner (0, 0, 0) starts the run down
+    exe.next_target(np.eye(4), T(0.010, 0, 0), free=False)
+    assert exe.l == 1  # across, in contact: one point per cycle
+    exe.l = 5
+    H = exe.next_target(np.eye(4), T(0, 0, -0.0005), free=False)
+    assert exe.l == 8 and np.isclose(H[2, 3], -0.006)  # down the axis: the first point beyond d_T,max
+    off = AdaptivePathExecutor(path, stall_s=None, take_reached_final=False)
+    off.l = 5
+    off.next_target(np.eye(4), T(0, 0, -0.0005), free=False)
+    assert off.l == 6
+
+
 def test_a_stuck_part_walks_the_points_no_farther_than_the_one_it_stalled_at():
     """T-bar's way back from the push point: a jammed peg is as far from each of those points as from the
     push point, so each one after the stall takes one cycle, not stall_s; a farther point waits stall_s."""
@@ -110,6 +127,26 @@ def test_a_part_that_moves_again_ends_the_walk():
         t += 0.2
     exe.next_target(np.eye(4), T(0.002, 0, 0.006), t=t)  # moved 3 mm towards the points in one cycle
     assert exe.l == 1
+
+
+def test_the_way_to_go_runs_along_the_path_and_taking_a_point_never_lengthens_it():
+    # An L: 10 mm across at z = 0, then 30 mm down. The goal is 31.6 mm from the start, the way 40 mm.
+    path = ObjectCentricPath(np.stack([T(0.010, 0, 0), T(0.005, 0, 0), T(0, 0, 0), T(0, 0, -0.030)]))
+    exe = AdaptivePathExecutor(path, stall_s=None)
+    H_BC_hat = T(0.2, -0.1, 0.3)
+    at = lambda x, y, z: H_BC_hat @ T(x, y, z)  # noqa: E731
+    assert np.isclose(exe.remaining(H_BC_hat, at(0.010, 0, 0.004)), 0.004 + 0.040)
+    # Walking across the goal's direction shrinks the way (5 mm), not the goal distance (31.6 -> 30.4 mm).
+    exe.next_target(H_BC_hat, at(0.010, 0, 0.004))
+    assert exe.l == 1 and np.isclose(exe.remaining(H_BC_hat, at(0.005, 0, 0.004)), 0.004 + 0.035)
+    # Points taken while the part stays put: never longer (here equal: the part is on the path's line).
+    H = at(0.006, 0, 0)
+    before = exe.remaining(H_BC_hat, H)
+    exe.l = 2
+    assert exe.remaining(H_BC_hat, H) <= before + 1e-12
+    # A one-point path: the distance to the goal.
+    one = AdaptivePathExecutor(ObjectCentricPath(T(0, 0, -0.030)[None]), stall_s=None)
+    assert np.isclose(one.remaining(H_BC_hat, at(0.003, 0.004, -0.030)), 0.005)
 
 
 def test_press_goes_to_the_last_point():

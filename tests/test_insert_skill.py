@@ -238,6 +238,8 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
         InsertConfig(stall_check_within=-1e-3)
     with pytest.raises(ConfigError, match="filter_rate_hz"):
         InsertConfig(filter_rate_hz=0.0)
+    with pytest.raises(ConfigError, match="progress"):
+        InsertConfig(progress="distance")
     with pytest.raises(ConfigError, match="free_force"):
         InsertConfig(free_force=float("nan"))
 

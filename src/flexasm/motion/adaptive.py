@@ -123,6 +123,13 @@ class AdaptivePathExecutor:
     # False, False: Alg. 6 as printed.
     take_reached: bool = True
     walk_blocked: bool = False
+    # take_reached on the path's last straight run (T-bar's push along the hole axis) in contact too: a part
+    # that reaches those points slides along the walls, and pointing one 2 mm point ahead per cycle held it to
+    # 10 mm/s (measured: the round peg's 60 mm in 6 s, contact forces 5-30 N of the walls' rubbing). A part
+    # that does not follow (on the top face beside the hole) reaches none of them, so nothing changes there.
+    # Elsewhere in contact one point per cycle (taken on the way across the profile fixture's top face, it
+    # ended 3.4 mm beside the slot, measured session 7).
+    take_reached_final: bool = True
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule
 
@@ -134,6 +141,23 @@ class AdaptivePathExecutor:
         self._anchor: tuple[float, np.ndarray] | None = None  # (t, H_BD) when the last motion was seen
         self._blocked: float | None = None  # after a stall: how far (in tolerances) the point it stalled at was
         self._walk_from: np.ndarray | None = None  # ... and the pose it was at the last cycle
+        # Path length (translation) from each point to the last, for `remaining`.
+        seg = np.linalg.norm(np.diff(self.path.H_CD[:, :3, 3], axis=0), axis=1)
+        self._to_end = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+        self._final_run = self._last_straight_run()
+
+    def _last_straight_run(self) -> int:
+        """Index of the first point of the path's last straight run: its points follow each other by the same
+        step (translation and rotation), as `ObjectCentricPath.interpolated` lays out one segment."""
+        H = self.path.H_CD
+        if len(H) < 2:
+            return len(H)
+        dt = np.diff(H[:, :3, 3], axis=0)  # in C
+        dR = np.einsum("kji,kjl->kil", H[:-1, :3, :3], H[1:, :3, :3])  # R_k^T R_k+1
+        k = len(H) - 2
+        while k > 0 and np.allclose(dt[k - 1], dt[-1], atol=1e-9) and np.allclose(dR[k - 1], dR[-1], atol=1e-9):
+            k -= 1
+        return k
 
     def _still(self, t: float | None, H_BD: np.ndarray) -> bool:
         """Whether the part has not moved since the anchor; a motion (or no anchor) sets it here and now."""
@@ -169,6 +193,16 @@ class AdaptivePathExecutor:
         self.l = len(self.path) - 1
         self._anchor, self._blocked = None, None
 
+    def remaining(self, H_BC_hat: np.ndarray, H_BD: np.ndarray) -> float:
+        """The estimated way still to go (m): from D to the point being approached, then along the path to its
+        end (translations). The skill's measure of progress: a part that walks the path moves closer to the
+        goal along it even where it does not approach the goal itself (measured: the profile walking T-bar's
+        10 mm back across the fixture's entrance at 1 mm/s, 100 mm above the goal, changed its goal distance
+        by 0.4 mm in 12 s). Taking a point never increases it (triangle inequality); with a one-point path it
+        is the distance to the goal."""
+        H_CD_hat = se3.inv(H_BC_hat) @ H_BD
+        return float(np.linalg.norm(H_CD_hat[:3, 3] - self.path.H_CD[self.l][:3, 3]) + self._to_end[self.l])
+
     @property
     def H_CT_goal(self) -> np.ndarray:
         return self.path.H_CD[-1]
@@ -193,7 +227,7 @@ class AdaptivePathExecutor:
             if d_T < self.d_T_max and d_R < self.d_R_max:  # reached: schedule the next point (line 13-14)
                 self.l += 1
                 self._anchor, self._blocked = None, None
-                if self.take_reached and free:
+                if self.take_reached and (free or (self.take_reached_final and self.l > self._final_run)):
                     continue
             elif self._walking(H_moved) and self._in_tolerances(d_T, d_R) <= self._blocked:
                 self.l += 1  # no farther than the point it stalled at, and still stuck: blocked as well

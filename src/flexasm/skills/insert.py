@@ -126,6 +126,9 @@ class InsertConfig:
     # way back to the axis without); the profile 17/20 twice with it, 19/20 without (43.5 s): the profile's
     # slow way back is where it slides onto the slot. Off by default; the round grid turns it on.
     walk_blocked: bool = False
+    # On the path's last straight run (the push along the hole axis) reached points are taken at once in
+    # contact too (`AdaptivePathExecutor.take_reached_final`). False: one point per command there in contact.
+    take_reached_final: bool = True
     # m: the path's first point is moved back along its first segment until the held part's lowest point
     # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`,
     # not in the papers: T-bar was written for the +-5 mm left after vision). Parts whose lowest edge spans
@@ -138,8 +141,14 @@ class InsertConfig:
     # these a confident-looking mean of a spread-out cloud ended runs 8 mm off (measured, Pub. 5 profile grid).
     goal_rotation_tolerance: float = np.deg2rad(1.0)  # rad
     goal_max_spread: float = 1.0e-3  # m
-    no_progress_s: float = 20.0  # s without the estimated goal distance shrinking by progress_m
+    no_progress_s: float = 20.0  # s without the estimated way to go shrinking by progress_m
     progress_m: float = 1.0e-3
+    # The way to go that progress shrinks: "path", D's estimated distance to the path point it approaches plus
+    # the path's length from there (`AdaptivePathExecutor.remaining`); "goal", D's estimated distance to the
+    # goal (sessions 1-13). They differ where the path runs across the goal's direction: the profile walking
+    # T-bar's 10 mm back over the fixture at ~1 mm/s, 100 mm above the goal, made no goal progress in 12 s and
+    # was lifted to retry (measured twice, realtime, +16 s each). A one-point path (locally guided): the same.
+    progress: str = "path"
     collapse_steps: int = 10  # consecutive updates no particle could explain
     # Recovery (not in the papers): a stall is evidence against the estimate. After retry_after_s without
     # progress the hole positions within retry_exclusion (across the hole axis) of the estimate the part
@@ -186,6 +195,8 @@ class InsertConfig:
     hist_bins: int = 100
 
     def __post_init__(self):
+        if self.progress not in ("path", "goal"):
+            raise ConfigError("progress", self.progress, "must be 'path' or 'goal'")
         if self.strategy not in STRATEGIES:
             raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
         for name in ("command_rate_hz", "goal_tolerance", "no_progress_s", "timeout_s", "progress_m",
@@ -422,7 +433,7 @@ class InsertPart(Skill):
         local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
         exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                    stall_relative=self.estimator_config.state == "constant-velocity",
-                                   walk_blocked=cfg.walk_blocked)
+                                   walk_blocked=cfg.walk_blocked, take_reached_final=cfg.take_reached_final)
         tr = self.trace = InsertTrace()
         d = est.evaluator.state.dim
         tr.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1) for _ in range(d)])
@@ -457,7 +468,8 @@ class InsertPart(Skill):
                 if not (use_camera and m.detections):
                     est.respread(cfg.retry_keep, rng)
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
-                                           stall_relative=exe.stall_relative, walk_blocked=cfg.walk_blocked)
+                                           stall_relative=exe.stall_relative, walk_blocked=cfg.walk_blocked,
+                                           take_reached_final=cfg.take_reached_final)
                 retreat_until, best, t_best, stall_checked = None, np.inf, m.t, False
                 approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
             if approaching and retreat_until is None and self._contact_force(est, m) > cfg.approach_force:
@@ -516,8 +528,9 @@ class InsertPart(Skill):
                           "goal_distance_mm": 1e3 * dist, "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
                           "ess": diag.ess if diag else None})
             # Ending conditions, most specific first.
-            if dist < best - cfg.progress_m:
-                best, t_best, stall_checked = dist, m.t, False
+            togo = exe.remaining(H_BC_hat, H_BD) if cfg.progress == "path" else dist
+            if togo < best - cfg.progress_m:
+                best, t_best, stall_checked = togo, m.t, False
             at_goal = (mode is not SkillMode.OBSERVE and exe.at_last_point and dist < cfg.goal_tolerance
                        and rot < cfg.goal_rotation_tolerance and spread < cfg.goal_max_spread and retreat_until is None)
             goal_reason = (f"estimated goal distance {1e3 * dist:.2f} mm, {np.rad2deg(rot):.2f} deg, "
@@ -584,8 +597,8 @@ class InsertPart(Skill):
                                            self.path.H_CD[0])
                 next_cmd = m.t
             elif m.t - t_best > cfg.no_progress_s and mode is not SkillMode.OBSERVE and retreat_until is None:
-                outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated goal distance stuck at {1e3 * dist:.1f} mm "
-                                                              f"for {cfg.no_progress_s:.0f} s")
+                outcome, reason = SkillOutcome.NO_PROGRESS, (f"estimated way to go stuck at {1e3 * togo:.1f} mm (goal "
+                                                              f"distance {1e3 * dist:.1f} mm) for {cfg.no_progress_s:.0f} s")
             if outcome is not None:
                 break
             # The next measurement: in realtime mode the arm moved on while we computed.
