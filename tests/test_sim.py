@@ -49,6 +49,24 @@ def test_tau_ext_matches_contact_wrench_and_mujoco_constraint_forces():
         assert np.linalg.norm(m.tau_ext - qfrc) <= 0.01 * np.linalg.norm(qfrc)
 
 
+def test_tau_ext_is_zero_once_the_contact_is_gone():
+    """Lifted off the rim, the arm feels nothing: no torque of the last contact may linger (MuJoCo's
+    mj_mulJacTVec leaves its output as it was when there are no constraint rows)."""
+    robot, wc, samples = _press_into_contact()
+    assert any(gt.contact_force > 5.0 for _, gt, _ in samples)
+    H_up = robot.latest_ground_truth.H_BD @ se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.03]))  # D's z points down
+    robot.command(ImpedanceCommand(H_BD=se3.make_pose(H_up[:3, :3], robot.latest_ground_truth.H_BD[:3, 3] + [0, 0, 0.03])))
+    free = 0
+    for _ in range(60):
+        m = robot.measure()
+        qfrc = wc.data.qfrc_constraint[wc.dof_ids]
+        assert np.allclose(m.tau_ext, qfrc, atol=1e-6 + 0.01 * np.linalg.norm(qfrc))
+        if wc.data.ncon == 0:
+            free += 1
+            assert np.all(m.tau_ext == 0.0)
+    assert free > 20, "the peg never left the rim"
+
+
 def test_measurements_at_the_configured_rate_and_without_ground_truth():
     inst = get_scenario("round-peg").build()
     robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(1))

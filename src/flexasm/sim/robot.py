@@ -159,7 +159,11 @@ class SimRobot:
         and the total contact wrench on the held part, (f, m) in D about D."""
         m, d, wc = self.m, self.d, self.wc
         contact_rows = np.isin(d.efc_type, _CONTACT_TYPES)
-        mujoco.mj_mulJacTVec(m, d, self._qfrc, np.where(contact_rows, d.efc_force, 0.0))
+        if d.nefc:
+            mujoco.mj_mulJacTVec(m, d, self._qfrc, np.where(contact_rows, d.efc_force, 0.0))
+        else:  # mj_mulJacTVec leaves its output untouched without constraint rows (MuJoCo 3.x): a free arm
+            # reported the torques of its last contact, up to 57 N at D, until the next one (session 14)
+            self._qfrc[:] = 0.0
         tau = self._qfrc[wc.dof_ids].copy()
         # cfrc_ext: (torque, force) on the body about the subtree com of its root body.
         mujoco.mj_rnePostConstraint(m, d)
