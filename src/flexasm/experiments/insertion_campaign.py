@@ -79,12 +79,13 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # the pressure centre explains it (the deepest point is one tip of the crescent), and sigma_tau = 1 Nm
         # (twice the simulated joint noise; the residual at the true hole, force magnitude fitted, is ~0.56 Nm
         # per joint) lets it count. Measured (session 12, realtime): 15/25 and 11/25 against 9/25 with the defaults
-        # (12/25 with the deepest point at 1 Nm).
+        # (12/25 with the deepest point at 1 Nm). Session 14, after the fix of the simulated tau_ext (a free arm had
+        # kept its last contact's torques): 8/25, not re-tuned.
         est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
         # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
         # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25, 24/25 and 25/25 (24.4-24.9 s)
         # against 23/25 (24.0 s) in the same session without it (session 12: 23/25; session 11: 25/25, 24/25);
-        # the corner (-20, -20) succeeded in all three, (-20, 20) in one.
+        # the corner (-20, -20) succeeded in all three, (-20, 20) in one. Session 14 (tau_ext fixed): 25/25, 25.3 s.
         if strategy == "tilt-and-align":
             est = {"support_margin": 5e-3}
         cases += [Case("round", ROUND_PUB5, (x, y, 0.0), strategy, unc, seed=i, overrides=ovr, estimator=est)
