@@ -213,7 +213,25 @@ def test_the_approach_step_goes_straight_at_the_estimated_goal_whatever_the_part
     assert np.allclose(exe.next_target(H_BC_hat, H_BD, beside, approach=True), gen.approach(H_BC_hat, H_CT, H_BD))
 
 
-@pytest.mark.parametrize("kw", [{"r_m": 0.0}, {"f": -1.0}])
+def test_the_lead_presses_a_settled_cloud_towards_the_goal_and_stops_at_it():
+    """A cloud settled to its spread gives eq. 9 a step of that spread; the lead adds `lead` towards the
+    estimated goal from where eq. 9 ends, at most up to the goal itself."""
+    H_BC_hat, H_CT = T(0.6, 0.0, 0.1), T(0, 0, -0.06)
+    settled = np.stack([T(0.6, 0.0, 0.1), T(0.6, 0.0002, 0.1)])  # 0.2 mm apart
+    H_BD = T(0.6, 0.0, 0.15)  # 110 mm above the goal at z = 0.04
+    plain = LocallyGuidedGenerator(r_m=5e-3).next_pose(H_BC_hat, settled, H_CT, H_BD)
+    led = LocallyGuidedGenerator(r_m=5e-3, lead=3e-3).next_pose(H_BC_hat, settled, H_CT, H_BD)
+    assert np.linalg.norm(plain[:3, 3] - H_BD[:3, 3]) <= 0.2e-3 + 1e-12  # eq. 9 alone hardly moves
+    goal = (H_BC_hat @ H_CT)[:3, 3]
+    u = (goal - plain[:3, 3]) / np.linalg.norm(goal - plain[:3, 3])
+    assert np.allclose(led[:3, 3], plain[:3, 3] + 3e-3 * u, atol=1e-12)
+    assert np.allclose(led[:3, :3], plain[:3, :3])
+    near = T(0.6, 0.0, 0.041)  # 1 mm above the goal: the lead ends at the goal
+    assert np.allclose(LocallyGuidedGenerator(r_m=5e-3, lead=3e-3).next_pose(
+        H_BC_hat, settled[:1], H_CT, near)[:3, 3], goal, atol=1e-12)
+
+
+@pytest.mark.parametrize("kw", [{"r_m": 0.0}, {"f": -1.0}, {"lead": -1e-3}, {"lead": float("nan")}])
 def test_generator_refuses_impossible_parameters(kw):
     with pytest.raises(ConfigError):
         LocallyGuidedGenerator(**kw)

@@ -243,6 +243,8 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
         InsertConfig(progress="distance")
     with pytest.raises(ConfigError, match="free_force"):
         InsertConfig(free_force=float("nan"))
+    with pytest.raises(ConfigError, match="guide_force"):
+        InsertConfig(guide_force=-1.0)
 
 
 def _kernel_signatures() -> dict:

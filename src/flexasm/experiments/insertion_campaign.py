@@ -80,7 +80,10 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # (twice the simulated joint noise; the residual at the true hole, force magnitude fitted, is ~0.56 Nm
         # per joint) lets it count. Measured (session 12, realtime): 15/25 and 11/25 against 9/25 with the defaults
         # (12/25 with the deepest point at 1 Nm). Session 14, after the fix of the simulated tau_ext (a free arm had
-        # kept its last contact's torques): 8/25, not re-tuned.
+        # kept its last contact's torques): 8/25, not re-tuned. Session 15, with the press of the local step
+        # (`InsertConfig.guide_force`) and a 12 N approach_force: 14/25. First attempts (no retries) at six offsets
+        # that failed: 0/6 with this, 0/6 at 2.5 Nm, 0/6 with torque_correlation_s 0.15 s, 1/6 with the defaults
+        # (deepest point, 5 Nm); all stood on the top face with the estimate "2 mm deep, its chamfer on the rim".
         est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
         # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
         # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25, 24/25 and 25/25 (24.4-24.9 s)

@@ -41,12 +41,21 @@ class LocallyGuidedGenerator:
 
     r_m: float = 5e-3
     f: float = 0.05
+    # m, not in the papers: the set-point of the local step leads D this far further towards the estimated
+    # target `H_BC-hat H_CT` (translation, at most the distance to it), so that a part held up by a contact
+    # presses on it. Eq. 9 moves from the measured pose: once the cloud has settled, the best hypothesis is
+    # within its spread of the estimate and the step shrinks to it; the impedance then holds the part where it
+    # is with no force, and a free-space measurement favours the hypotheses that put it inside the hole.
+    # 0: eq. 9 as printed.
+    lead: float = 0.0
 
     def __post_init__(self):
         if not self.r_m > 0:
             raise ConfigError("r_m", self.r_m, "must be > 0 (m)")
         if not self.f >= 0:
             raise ConfigError("f", self.f, "must be >= 0 (m/rad)")
+        if not (np.isfinite(self.lead) and self.lead >= 0):
+            raise ConfigError("lead", self.lead, "must be a finite length >= 0 (m)")
 
     def weights(self, H_BC_i: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
         """Task-specific weights L^(i) = d(H_BT^(i), H_BD) + f d_g(R_BT^(i), R_BD) (eq. 2-3)."""
@@ -84,7 +93,13 @@ class LocallyGuidedGenerator:
             return self.approach(H_BC_hat, H_CT, H_BD)
         H_ChD = se3.inv(H_BC_hat) @ H_BD
         H_DDs = se3.inv(H_ChD) @ se3.inv(H_BCs) @ H_BC_hat @ H_ChD
-        return H_BD @ H_DDs
+        H_next = H_BD @ H_DDs
+        if self.lead > 0:
+            v = (H_BC_hat @ H_CT)[:3, 3] - H_next[:3, 3]
+            n = float(np.linalg.norm(v))
+            if n > 0:
+                H_next[:3, 3] += v * (min(self.lead, n) / n)
+        return H_next
 
 
 @dataclass

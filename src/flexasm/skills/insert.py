@@ -113,8 +113,19 @@ class InsertConfig:
     # particles differ in nothing the contacts told, and Alg. 7's best of the ~10 particles within r_m of the
     # estimate (320 in 40 x 40 x 10 mm) is a random sideways step: traced with the hole exactly below the
     # start, the peg wandered 35 mm sideways onto the top face before it first touched. None: Alg. 7 from
-    # the start.
-    approach_force: float | None = 5.0  # N
+    # the start. 12 N: above the sensor noise; the force fitted to the simulated joint noise alone (0.5 Nm)
+    # has a median of 2.4 N and exceeded sessions 1-14's 5 N in 6 % of the samples (measured, free arm, 32
+    # samples, max 5.7 N), so the approach ended by noise within a second, in the air (traced: the peg then
+    # hovered 30 s over the face before it first touched). The approach's r_m lead gives 15 N on a face.
+    approach_force: float | None = 12.0  # N
+    # N, locally guided only: the local step's set-point leads the part towards the estimated goal by this
+    # force over the smallest translational stiffness (`LocallyGuidedGenerator.lead`), so that a part on a
+    # face presses on it. Traced (session 15, realtime, round peg (10, 0) mm): without it the peg touched the
+    # top face, then hovered on it with no contact force (the step shrank to the settled cloud's spread), and
+    # the estimate moved to "inside the hole, 4.3 mm deep", which a free arm explains; 3 retries, no progress;
+    # with it, success after one retry. Round grid (realtime, with approach_force 12 N): 14/25 (58.8 s) against
+    # 8/25 (65.1 s, session 14, 5 N and no lead). 0: eq. 9 as printed.
+    guide_force: float = 10.0
     # N: below this measured contact force the arm is in free space, and the path executor takes every point
     # it has reached at once (`AdaptivePathExecutor.take_reached`); in contact one point per command, as in
     # Alg. 6 (measured, lockstep, the profile from (1.5, -1) mm: taken in contact too, it ended 3.4 mm beside
@@ -204,6 +215,8 @@ class InsertConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
+        if not (np.isfinite(self.guide_force) and self.guide_force >= 0):
+            raise ConfigError("guide_force", self.guide_force, "must be a finite force >= 0 in N")
         for name in ("approach_force", "free_force"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
@@ -430,7 +443,8 @@ class InsertPart(Skill):
         H_AD = robot.H_AD
         est = Estimator.create(self.robot_model, H_AD, self.H_BCbar, self.contact, self.estimator_config, rng,
                                camera=self.camera)
-        local = LocallyGuidedGenerator(cfg.r_m, cfg.f) if cfg.strategy != "tilt-and-align" else None
+        lead = cfg.guide_force / min(cfg.stiffness[:3]) if cfg.strategy == "locally-guided" else 0.0
+        local = LocallyGuidedGenerator(cfg.r_m, cfg.f, lead) if cfg.strategy != "tilt-and-align" else None
         exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                    stall_relative=self.estimator_config.state == "constant-velocity",
                                    walk_blocked=cfg.walk_blocked, take_reached_final=cfg.take_reached_final)
