@@ -174,7 +174,7 @@ def test_locally_guided_step_matches_eq_8_9_for_translations():
 def test_locally_guided_step_realises_the_best_relative_pose_with_rotations():
     """Eq. 6 = 7: the new peg pose relative to C-hat equals the measured peg relative to C*."""
     rng = np.random.default_rng(1)
-    gen = LocallyGuidedGenerator(r_m=10e-3, f=0.05)
+    gen = LocallyGuidedGenerator(r_m=10e-3, f=0.05)  # eq. 9 from the measured pose
     H_BC_hat = T(0.6, 0.01, 0.1, (0.02, -0.01, 0.03))
     x = np.column_stack([rng.uniform(-6e-3, 6e-3, (200, 3)), rng.normal(0, np.deg2rad(1.0), (200, 3))])
     H_BC_i = H_BC_hat @ se3.pose_from_state(x)
@@ -188,6 +188,21 @@ def test_locally_guided_step_realises_the_best_relative_pose_with_rotations():
     near = np.linalg.norm(H_BC_i[:, :3, 3] - H_BC_hat[:3, 3], axis=1) < 10e-3
     d_T, d_R = distances(H_BCs @ H_CT, H_BD)
     assert np.isclose(d_T + 0.05 * d_R, L[near].min())
+
+
+def test_holding_the_orientation_turns_a_tilted_part_back_and_moves_it_as_eq_9():
+    """A part tilted by a contact: eq. 9 from the measured pose keeps the tilt in the set-point; held, the
+    set-point has the estimated target's orientation and the same step in position (translations only)."""
+    rng = np.random.default_rng(2)
+    H_BC_hat, H_CT = T(0.6, 0.0, 0.1, (0.1, 0.0, 0.0)), T(0, 0, -0.06)
+    p = H_BC_hat[:3, 3] + rng.uniform(-4e-3, 4e-3, (200, 3))
+    H_BC_i = np.stack([se3.make_pose(H_BC_hat[:3, :3], pi) for pi in p])
+    H_BD = H_BC_hat @ T(0.003, 0.002, 0.02, (0.0, np.deg2rad(5.0), 0.0))  # 5 deg tilted
+    kept = LocallyGuidedGenerator(r_m=5e-3).next_pose(H_BC_hat, H_BC_i, H_CT, H_BD)
+    held = LocallyGuidedGenerator(r_m=5e-3, hold_orientation=True).next_pose(H_BC_hat, H_BC_i, H_CT, H_BD)
+    assert np.isclose(np.rad2deg(se3.rotation_distance(kept[:3, :3], H_BD[:3, :3])), 0.0, atol=1e-9)
+    assert np.allclose(held[:3, :3], (H_BC_hat @ H_CT)[:3, :3], atol=1e-12)
+    assert np.allclose(held[:3, 3], kept[:3, 3], atol=1e-12)
 
 
 def test_locally_guided_without_neighbours_steps_at_most_r_m_towards_the_estimated_goal():

@@ -48,6 +48,14 @@ class LocallyGuidedGenerator:
     # is with no force, and a free-space measurement favours the hypotheses that put it inside the hole.
     # 0: eq. 9 as printed.
     lead: float = 0.0
+    # Not in the papers: the step starts from the measured position with the estimated target's orientation
+    # (`H_BC-hat H_CT`), not the measured one. Eq. 9 from the measured pose never turns a part back: each set-
+    # point keeps the tilt a contact gave it, and the next contact adds to it (traced, session 15, realtime,
+    # the profile locally guided at (4, 3) mm: it stood on the fixture beside the slot and tilted 0.1 deg a
+    # second, to 4.8 deg after 27 s; the failed runs ended 4-8 deg off). It is no better: held, that grid
+    # (realtime) 11/20 (43.4 s; every failure on the fixture's top, 0.03-0.14 deg) against 14/20 (27.8 s) from
+    # the measured pose, so off by default. False: eq. 9 as printed.
+    hold_orientation: bool = False
 
     def __post_init__(self):
         if not self.r_m > 0:
@@ -81,7 +89,8 @@ class LocallyGuidedGenerator:
         return H_goal if d <= self.r_m else se3.interpolate_pose(H_BD, H_goal, self.r_m / d)
 
     def next_pose(self, H_BC_hat: np.ndarray, H_BC_i: np.ndarray, H_CT: np.ndarray, H_BD: np.ndarray) -> np.ndarray:
-        """H_BD,k+1 = H_BD,k H_DD* with H_DD* = H_DC^ H_C*C^ H_C^D (eq. 8-9).
+        """H_BD,k+1 = H_BD,k H_DD* with H_DD* = H_DC^ H_C*C^ H_C^D (eq. 8-9), plus `lead`; with
+        `hold_orientation`, H_BD,k has the estimated target's orientation.
 
         Falls back to the estimate's own target `H_BC-hat H_CT` when no particle is near the estimate
         (a multi-modal cloud), which is COMPUTENEXTMOTION of Alg. 6, but at most r_m from the measured pose
@@ -91,9 +100,12 @@ class LocallyGuidedGenerator:
         H_BCs = self.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
         if H_BCs is None:
             return self.approach(H_BC_hat, H_CT, H_BD)
-        H_ChD = se3.inv(H_BC_hat) @ H_BD
+        H_ref = H_BD.copy()
+        if self.hold_orientation:
+            H_ref[:3, :3] = (H_BC_hat @ H_CT)[:3, :3]
+        H_ChD = se3.inv(H_BC_hat) @ H_ref
         H_DDs = se3.inv(H_ChD) @ se3.inv(H_BCs) @ H_BC_hat @ H_ChD
-        H_next = H_BD @ H_DDs
+        H_next = H_ref @ H_DDs
         if self.lead > 0:
             v = (H_BC_hat @ H_CT)[:3, 3] - H_next[:3, 3]
             n = float(np.linalg.norm(v))
