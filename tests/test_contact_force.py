@@ -30,6 +30,27 @@ def test_cone_fit_is_the_constrained_least_squares_minimum():
         assert got[i] >= best - 1e-6  # the scan's resolution
 
 
+def test_two_discs_fit_is_the_constrained_least_squares_minimum():
+    """`_fit_terms` with two terms (friction and the support) against SLSQP on the same convex problem."""
+    from scipy.optimize import minimize
+
+    from flexasm.estimation.tactile import _fit_terms
+
+    rng = np.random.default_rng(2)
+    N = 20
+    r, A1, A2 = rng.normal(size=(N, 7)), rng.normal(size=(N, 7, 2)), rng.normal(size=(N, 7, 2))
+    rho1, rho2 = rng.uniform(0.1, 1.0, N), rng.uniform(0.1, 1.0, N)
+    got = np.linalg.norm(_fit_terms(r, [(A1, rho1), (A2, rho2)], rounds=30), axis=1)
+    for i in range(N):
+        def cost(x):
+            return float(np.sum((r[i] - A1[i] @ x[:2] - A2[i] @ x[2:]) ** 2))
+        cons = [{"type": "ineq", "fun": lambda x, i=i: rho1[i] ** 2 - x[:2] @ x[:2]},
+                {"type": "ineq", "fun": lambda x, i=i: rho2[i] ** 2 - x[2:] @ x[2:]}]
+        best = np.sqrt(minimize(cost, np.zeros(4), constraints=cons, method="SLSQP", tol=1e-12).fun)
+        assert abs(got[i] - best) < 1e-4 * max(1.0, best)
+        assert got[i] <= np.linalg.norm(cone_fit(r[i:i + 1], A1[i:i + 1], rho1[i:i + 1])) + 1e-9
+
+
 def test_tangent_basis_is_orthonormal_and_perpendicular():
     u = np.random.default_rng(1).normal(size=(50, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
@@ -147,3 +168,75 @@ def test_correlated_torques_count_by_the_time_between_measurements():
     assert np.allclose(later[over] - d_term, 0.2 * (full[over] - d_term))
     with pytest.raises(ConfigError, match="correlation_s"):
         TactileLikelihood(ev, correlation_s=0.0)
+
+
+def _stand_flat_beside_the_hole(offset=0.025):
+    """Press the upright round peg (79 mm) flat onto the top face of the 80 mm hole, `offset` beside the axis,
+    and hold it there: it overlaps the opening and stands on the crescent of face around it."""
+    inst = get_scenario("round-peg-1mm").build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
+    wc = Workcell(inst.workcell)
+    robot = SimRobot(wc, np.random.default_rng(0))
+
+    def go(p, steps):
+        robot.command(ImpedanceCommand(H_BD=inst.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(p)),
+                                       max_linear_velocity=0.02, oscillation=NO_OSCILLATION))
+        return [(robot.measure(), robot.latest_ground_truth) for _ in range(steps)]
+
+    go((offset, 0.0, 0.01), 90)
+    samples = go((offset, 0.0, -0.004), 120)  # 4 mm below the face: 12 N at 3000 N/m
+    return inst, robot, [(m, gt) for m, gt in samples[60:] if gt.contact_force > 5.0]
+
+
+def test_a_face_held_up_anywhere_in_its_support_explains_the_torques_of_a_peg_standing_flat():
+    """Oracle: MuJoCo. The peg stands still with no orientation error, so the contact's moment about D is the
+    controller's, about zero, while the pressure centre of the crescent that holds it up lies ~25 mm off D's
+    axis: at 12 N that point predicts a moment of ~0.3 Nm the contact does not have. Fitted within 2 standard
+    deviations of the crescent's spread, the force acts nearer D and explains the torques about as well as
+    the force alone can."""
+    inst, robot, standing = _stand_flat_beside_the_hole()
+    assert len(standing) > 30, "the peg did not stand on the face"
+    cfg = EstimatorConfig(contact_application="pressure")
+    contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
+    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(0.0, 0.2e-3, 41)], axis=1)  # the true hole, raised
+    best = {}
+    for k in (None, 2.0):
+        lik = TactileLikelihood(ev, mu=0.3, sigma_f=50.0, support_fit=k)
+        best[k] = np.median([np.min(np.linalg.norm(lik.residual(X, m)[0], axis=1)) for m, _ in standing])
+    q = ev.query(X[20:21], standing[0][0].q)
+    assert np.linalg.norm(q.deepest_point[0, :2]) > 15e-3  # the pressure centre, far from D's axis
+    tau = np.median([np.linalg.norm(m.tau_ext) for m, _ in standing])
+    # Measured: 0.13 Nm fixed (friction absorbs part of the moment, with the wrong force) and 0.015 Nm fitted,
+    # of |tau_ext| = 7.9 Nm.
+    assert best[None] > 0.01 * tau
+    assert best[2.0] < 0.25 * best[None]
+    with pytest.raises(ConfigError, match="support_fit"):
+        TactileLikelihood(ev, support_fit=0.0)
+    with pytest.raises(ConfigError, match="support_fit"):
+        EstimatorConfig(support_fit=float("nan"))
+
+
+def test_the_support_fit_never_explains_less_and_leaves_free_hypotheses_alone():
+    """Fitted after friction, the point of application can only lower the residual; a hypothesis without
+    penetrating points (free) has no support and keeps its residual."""
+    inst, robot, sliding = _drag_over_the_rim()
+    contact = build_contact_model(inst.workcell.held, inst.workcell.env, EstimatorConfig())
+    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+    m, _ = sliding[len(sliding) // 2]
+    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(-0.2e-3, 0.2e-3, 41)], axis=1)
+    res = ev.query(X, m.q)
+    fixed = TactileLikelihood(ev, mu=0.3).residual(X, m)[0]
+    fitted = TactileLikelihood(ev, mu=0.3, support_fit=2.0).residual(X, m)[0]
+    # The joint fit (support and friction) reaches at least friction's own minimum, to the descent's tolerance.
+    assert np.all(np.linalg.norm(fitted, axis=1) <= np.linalg.norm(fixed, axis=1) + 1e-3)
+    free = res.distance < 0
+    assert free.sum() > 5 and (~free).sum() > 5
+    assert np.all(res.support[free] == 0)
+    np.testing.assert_allclose(fitted[free], fixed[free])
+    assert np.median(np.linalg.norm(fitted[~free], axis=1)) < np.median(np.linalg.norm(fixed[~free], axis=1))
+    # Torques that pull instead of press: the free magnitude (sigma_f) clips at zero force, which moves nothing.
+    from dataclasses import replace as dc_replace
+
+    pulled = dc_replace(m, tau_ext=-np.asarray(m.tau_ext))
+    ll = TactileLikelihood(ev, mu=0.3, sigma_f=5.0, support_fit=2.0).log_likelihood(X, pulled)
+    assert np.all(np.isfinite(ll))

@@ -45,6 +45,9 @@ class EstimatorConfig:
     mu: float = 0.0
     sigma_f: float | None = None  # N, `TactileLikelihood.sigma_f`; None: the papers' force k_C d
     torque_correlation_s: float | None = None  # s, `TactileLikelihood.correlation_s`; None: the papers' model
+    # Standard deviations of the penetrating points' spread within which the contact force may act
+    # (`TactileLikelihood.support_fit`, not in the papers); None: at the contact model's point (the papers).
+    support_fit: float | None = None
     # Project particles in contact onto the penetration that carries the measured force
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
@@ -163,6 +166,8 @@ class EstimatorConfig:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
+        if self.support_fit is not None and not (np.isfinite(self.support_fit) and self.support_fit > 0):
+            raise ConfigError("support_fit", self.support_fit, "must be null or a finite number > 0 (standard deviations)")
         if self.torque_correlation_s is not None and not (np.isfinite(self.torque_correlation_s)
                                                           and self.torque_correlation_s > 0):
             raise ConfigError("torque_correlation_s", self.torque_correlation_s, "must be null or a time > 0 in s")
@@ -291,7 +296,8 @@ class Estimator:
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
                                            period=cfg.sigma_v_period, stop_rate=cfg.stop_rate), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s,
+                                cfg.support_fit)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")
@@ -340,7 +346,8 @@ class Estimator:
         if cfg.memory_keyframes is not None and cfg.tactile:
             from flexasm.estimation.memory import ContactMemory
 
-            memory = ContactMemory(TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f), ev,
+            memory = ContactMemory(TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f,
+                                                     support_fit=cfg.support_fit), ev,
                                    capacity=cfg.memory_keyframes)
         pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor, memory=memory)
         return cls(pf, ev, cfg, exclusions)

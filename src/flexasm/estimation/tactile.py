@@ -103,6 +103,22 @@ def cone_fit(r: np.ndarray, A: np.ndarray, rho: np.ndarray, iterations: int = 12
     return out
 
 
+def _fit_terms(r: np.ndarray, fits: list, rounds: int = 4) -> np.ndarray:
+    """min over t_j of |r - sum_j A_j t_j| with |t_j| <= rho_j for each term j (`cone_fit`'s problem for several
+    discs): block coordinate descent, one term at a time on what the others leave. The problem is convex and
+    the discs separate, so it converges to the joint minimum; every step only lowers the residual."""
+    if len(fits) == 1:
+        return cone_fit(r, *fits[0])
+    parts = [np.zeros_like(r) for _ in fits]  # each term's share A_j t_j
+    out = r
+    for _ in range(rounds):
+        for j, (A, rho) in enumerate(fits):
+            rest = out + parts[j]  # the residual without term j
+            out = cone_fit(rest, A, rho)
+            parts[j] = rest - out
+    return out
+
+
 @dataclass
 class TactileLikelihood:
     """log s_d + log s_F: joint-torque residual (Gaussian, Sigma_tau) times the distance term.
@@ -132,6 +148,14 @@ class TactileLikelihood:
     # counting every sample in full overstates what 33 samples a second tell; the distance term (the
     # configuration space, eq. 3.54) is geometry and counts in full.
     correlation_s: float | None = None
+    # None: the force acts at the contact model's point Q (the dissertation). A number k: anywhere within k
+    # standard deviations of the penetrating points' spread about Q (`ContactResult.support`), in the plane
+    # across the force, placed to explain the torques best. A face resting on a face is statically
+    # indeterminate: the impedance controller, not the geometry, decides where within the support the
+    # pressure acts (a rigid peg held upright stands with its centre of pressure under D whenever that lies in
+    # the support), so a fixed Q predicts a moment the contact does not have. k = 2 reaches the edge of a
+    # uniformly pressed disc.
+    support_fit: float | None = None
     _t_last: float | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
@@ -145,6 +169,8 @@ class TactileLikelihood:
             raise ConfigError("mu", self.mu, "must be a finite number >= 0")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be None or a finite force > 0 in N")
+        if self.support_fit is not None and not (np.isfinite(self.support_fit) and self.support_fit > 0):
+            raise ConfigError("support_fit", self.support_fit, "must be None or a finite number > 0 (standard deviations)")
 
     def residual(self, X: np.ndarray, measurement: Measurement):
         """(tau_ext - tau~ [- the best friction torques]) in Nm (N, n), and the contact result."""
@@ -162,7 +188,7 @@ class TactileLikelihood:
         f = res.wrench_D[:, :3]
         fn = np.linalg.norm(f, axis=1)
         touching = np.flatnonzero(fn > 0)
-        if touching.size == 0 or (self.mu == 0 and self.sigma_f is None):
+        if touching.size == 0 or (self.mu == 0 and self.sigma_f is None and self.support_fit is None):
             return r, res, penalty
         r = r.copy()
         a = (res.wrench_D[touching] / fn[touching, None]) @ J  # joint torques per newton of contact force
@@ -175,12 +201,34 @@ class TactileLikelihood:
                              (wt * np.einsum("ij,ij->i", a, a) + wf), 0.0)
             penalty[touching] = ((mag - fn[touching]) / self.sigma_f) ** 2
             r[touching] = tau - mag[:, None] * a
+        fits = []  # (A, rho): the torques per unit of each fitted term, and its disc
+        if self.support_fit is not None and res.support is not None:
+            fits.append((self._support_torques(J, f[touching] / fn[touching, None], mag, res.support[touching]),
+                         np.ones(touching.size)))
         if self.mu > 0:
             P = tangent_basis(f[touching] / fn[touching, None])  # (K, 3, 2)
             G = np.concatenate([P, np.cross(res.deepest_point[touching][:, :, None], P, axis=1)], axis=1)
             A = np.einsum("kn,Kkj->Knj", J, G)  # joint torques of a unit tangential force at Q
-            r[touching] = cone_fit(r[touching], A, self.mu * mag)
+            fits.append((A, self.mu * mag))
+        if fits:
+            r[touching] = _fit_terms(r[touching], fits)
         return r, res, penalty
+
+    def _support_torques(self, J: np.ndarray, u: np.ndarray, mag: np.ndarray, support: np.ndarray) -> np.ndarray:
+        """(K, n, 2): the joint torques of moving the force F = mag u (u (K, 3) unit, mag (K,) >= 0) across
+        itself within its support ellipse, support_fit standard deviations of the covariance `support`
+        (K, 3, 3) about Q, per unit of the ellipse's coordinates.
+
+        Moving the point of application by delta adds the moment delta x F; delta = E v, |v| <= 1, with E the
+        ellipse's half axes in the plane across F. A zero force (sigma_f's magnitude clipped at 0) moves nothing.
+        """
+        F = mag[:, None] * u
+        P = tangent_basis(u)  # (K, 3, 2)
+        S = np.einsum("kai,kab,kbj->kij", P, support, P)  # (K, 2, 2) in the plane across F
+        e, V = np.linalg.eigh(S)
+        E = np.einsum("kai,kij,kj->kaj", P, V, self.support_fit * np.sqrt(np.maximum(e, 0.0)))  # (K, 3, 2)
+        M = np.cross(E.transpose(0, 2, 1), F[:, None, :]).transpose(0, 2, 1)  # delta x F per half axis (K, 3, 2)
+        return np.einsum("kaj,an->knj", M, J[3:])
 
     def _weight(self, t: float) -> float:
         """How many independent measurements this one counts as (`correlation_s`)."""

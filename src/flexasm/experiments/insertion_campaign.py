@@ -84,7 +84,17 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # (`InsertConfig.guide_force`) and a 12 N approach_force: 14/25. First attempts (no retries) at six offsets
         # that failed: 0/6 with this, 0/6 at 2.5 Nm, 0/6 with torque_correlation_s 0.15 s, 1/6 with the defaults
         # (deepest point, 5 Nm); all stood on the top face with the estimate "2 mm deep, its chamfer on the rim".
-        est = {"contact_application": "pressure", "sigma_tau": 1.0} if strategy == "locally-guided" else {}
+        # Session 16 traced why: the contact force is k_C d exactly (the papers), and at k_C = 400 kN/m the
+        # hypotheses that carry the force of a face contact lie in a shell 0.03 mm thick (7.9 N at 0.02 mm, 40 N
+        # at 0.1 mm, sigma_tau 1 Nm). The press on the face varied 0-33 N within 0.5 s (the impedance's lead and
+        # the oscillation), so the shell moved by more than the cloud's spread in z and the flat-face hypotheses
+        # (the truth among them, predicted free at -0.000 mm) died at each change of force; the "raised" family
+        # (the hole 2-3 mm higher, the peg's side on its rim) took over. With the magnitude fitted around k_C d
+        # (sigma_f = 20 N, `TactileLikelihood.sigma_f`) the flat-face family lives, spreads across the face as in
+        # Publication 5 Fig. 5a, and Alg. 7 finds the hole. Measured (realtime): 21/25 (28.8 s, 12 without a
+        # retry) against 14/25 (52-59 s, 4 without a retry) in session 15.
+        est = ({"contact_application": "pressure", "sigma_tau": 1.0, "sigma_f": 20.0}
+               if strategy == "locally-guided" else {})
         # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
         # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25, 24/25 and 25/25 (24.4-24.9 s)
         # against 23/25 (24.0 s) in the same session without it (session 12: 23/25; session 11: 25/25, 24/25);
@@ -96,7 +106,11 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
     if "profile" in which:
         gx, gy = ((-4.0, -2.0, 0.0, 2.0, 4.0), (-3.0, -1.0, 1.0, 3.0)) if not quick else ((-2.0, 2.0), (-1.0, 1.0))
         unc = ("gaussian", (2e-3, 2e-3, 2e-3), (0.0, 0.0, 0.0))
-        cases += [Case("profile", "profile-fixture", (x, y, 0.0), strategy, unc, seed=100 + i)
+        # Locally guided: the contact force's magnitude fitted around k_C d, as for the round peg above (the
+        # profile stands on the fixture's top beside the slot as the round peg on its face). Measured (session
+        # 16, realtime): 18/20 (30.8 s) against 14/20 (27.8 s) in session 15.
+        est = {"sigma_f": 20.0} if strategy == "locally-guided" else {}
+        cases += [Case("profile", "profile-fixture", (x, y, 0.0), strategy, unc, seed=100 + i, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in gx for y in gy)]
     return cases
 
