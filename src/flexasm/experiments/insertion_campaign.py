@@ -131,8 +131,12 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # detection no particle explains puts 10 % of the particles on its ray (sensor resetting); the occlusion
 # rule judges the detection, not the particles (the paper's rule made a cloud under the peg immune to
 # the camera).
+# The contact force's magnitude fitted around k_C d (sigma_f, as the locally guided grids, session 16): the
+# peg pressed on the carried hole's top face is a face contact too. Measured (realtime, 3 runs per pair):
+# 10 mm/s 5/9 (square 2/3, round-in-square 0/3, round 3/3) against 2/9 in session 15; 2 mm/s 6/9 (3/3, 0/3,
+# 3/3) against 5/9 in session 14.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection"}
+                  "occlusion_rule": "detection", "sigma_f": 20.0}
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
 # 3 of 9 `--quick` runs, with estimates 0.3-1.1 mm off).
 PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0}
