@@ -91,9 +91,12 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # (the truth among them, predicted free at -0.000 mm) died at each change of force; the "raised" family
         # (the hole 2-3 mm higher, the peg's side on its rim) took over. With the magnitude fitted around k_C d
         # (sigma_f = 20 N, `TactileLikelihood.sigma_f`) the flat-face family lives, spreads across the face as in
-        # Publication 5 Fig. 5a, and Alg. 7 finds the hole. Measured (realtime): 21/25 (28.8 s, 12 without a
-        # retry) against 14/25 (52-59 s, 4 without a retry) in session 15.
-        est = ({"contact_application": "pressure", "sigma_tau": 1.0, "sigma_f": 20.0}
+        # Publication 5 Fig. 5a, and Alg. 7 finds the hole. Measured (realtime): 21/25 twice (28.8 and 27.7 s, 12
+        # and 16 without a retry) against 14/25 (52-59 s, 4 without a retry) in session 15. The failures lay on
+        # the grid's edge: traced at (-20, 20), the peg searched the face 15-40 mm inside the box for 80 s. With
+        # the prior's support 5 mm wider in x and y (`support_margin`, as tilt-and-align below): 23/25 and 24/25
+        # (22.2 and 23.5 s).
+        est = ({"contact_application": "pressure", "sigma_tau": 1.0, "sigma_f": 20.0, "support_margin": 5e-3}
                if strategy == "locally-guided" else {})
         # Tilt-and-align: the posterior's support 5 mm wider than the prior's box in x and y; the offsets of the
         # grid's edges lie on the box's edge. Measured (session 13, realtime): 24/25, 24/25 and 25/25 (24.4-24.9 s)
