@@ -111,7 +111,8 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         unc = ("gaussian", (2e-3, 2e-3, 2e-3), (0.0, 0.0, 0.0))
         # Locally guided: the contact force's magnitude fitted around k_C d, as for the round peg above (the
         # profile stands on the fixture's top beside the slot as the round peg on its face). Measured (session
-        # 16, realtime): 18/20 (30.8 s) against 14/20 (27.8 s) in session 15.
+        # 16, realtime): 18/20 and 16/20 (30.8 and 25.2 s) against 14/20 (27.8 s) in session 15; the failures stood
+        # on the fixture's top, tilted 7-11 deg.
         est = {"sigma_f": 20.0} if strategy == "locally-guided" else {}
         cases += [Case("profile", "profile-fixture", (x, y, 0.0), strategy, unc, seed=100 + i, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in gx for y in gy)]
