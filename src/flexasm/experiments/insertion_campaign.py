@@ -137,8 +137,9 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # the camera).
 # The contact force's magnitude fitted around k_C d (sigma_f, as the locally guided grids, session 16): the
 # peg pressed on the carried hole's top face is a face contact too. Measured (realtime, 3 runs per pair):
-# 10 mm/s 5/9 (square 2/3, round-in-square 0/3, round 3/3) against 2/9 in session 15; 2 mm/s 6/9 (3/3, 0/3,
-# 3/3) against 5/9 in session 14.
+# 10 mm/s 5/9 (square 2/3, round-in-square 0/3, round 3/3) against 2/9 in session 15, and on three further
+# offsets per pair 2/9 (2/3, 0/3, 0/3) against 1/9 without it (same session); 2 mm/s 6/9 (3/3, 0/3, 3/3)
+# against 5/9 in session 14.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0}
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
