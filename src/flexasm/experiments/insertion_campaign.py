@@ -140,6 +140,11 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 10 mm/s 5/9 (square 2/3, round-in-square 0/3, round 3/3) against 2/9 in session 15, and on three further
 # offsets per pair 2/9 (2/3, 0/3, 0/3) against 1/9 without it (same session); 2 mm/s 6/9 (3/3, 0/3, 3/3)
 # against 5/9 in session 14.
+# Measured and not taken (session 17, 10 mm/s, the same offsets as the 5/9 above): velocities redrawn
+# uniformly in +-20 mm/s at 0.1/s with stops at 0.1/s 1/9 (at 0.02/s alone 3/9; at 0.1/s the speed is right
+# within 2 s instead of 4.5 of 10 mm/s after 7 s, but the cloud spreads while the arm hides the hole), the
+# search gated to contact (`search_tau: 3`) 1/9, the search samplers kept inside the prior's support 3/9,
+# `sigma_v: 0.3e-3` 4/9; the baseline 4/9 the same day (docs/notes/session-17.md).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0}
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
