@@ -283,6 +283,29 @@ def test_a_peg_pressed_against_a_carried_hole_stalls_relative_to_the_estimate():
     assert rel.l == 2 and rel.n_stalled == 1
 
 
+
+def test_a_jammed_peg_stalls_relative_to_an_estimate_that_wanders_along_what_the_contact_leaves_open():
+    """Round-in-square: the tilted peg jammed on the far rim tells nothing about y, and the moving-hole estimate
+    random-walks there by more than stall_m a second. The peg's pose relative to the estimate then always
+    "moves"; its distance to the point being approached does not come down, and that is what stalls."""
+    far = ObjectCentricPath(np.stack([T(0, 0, 0.0), T(0.02, 0, -0.01), T(0, 0, -0.05)]))
+    exe = AdaptivePathExecutor(far, stall_relative=True)
+    exe.l = 1
+    t = 0.0
+    while exe.l == 1 and t < 10.0:  # the peg fixed 10 mm short of point 1, the estimate's y swinging +-3 mm
+        H_BC_hat = T(0.6, 0.003 * np.sin(np.pi * t), 0.1)
+        exe.next_target(H_BC_hat, T(0.61, 0.0, 0.09), t=t)
+        t += 0.1
+    assert exe.l == 2 and exe.n_stalled == 1
+    assert t <= 2.0 + 0.15  # the best distance is set within the first swing, then stall_s passes
+    # A peg that gets closer by more than stall_m a second does not stall.
+    moving = AdaptivePathExecutor(far, stall_relative=True)
+    moving.l = 1
+    for k in range(40):
+        H_BC_hat = T(0.6, 0.0, 0.1)
+        moving.next_target(H_BC_hat, H_BC_hat @ T(0.01 + 0.0008 * 0.1 * k, 0, -0.01), t=0.1 * k)
+    assert moving.l == 1 and moving.n_stalled == 0
+
 def _touchdown(path, vertices):
     """Where the held part's lowest point crosses the entrance plane on the first segment (brute force: 2000 steps)."""
     H0, H1 = path.H_CD[0], path.H_CD[1]

@@ -137,8 +137,15 @@ class AdaptivePathExecutor:
     stall_m: float = 0.5e-3
     stall_rad: float = np.deg2rad(0.5)
     # True for a moving hole: the peg that follows a carried hole never stalls in the base frame (2 mm/s
-    # is 2 mm per stall_s; measured: stuck at T-bar's push point for 20 s, every run), so its pose is
-    # taken relative to the estimated hole instead.
+    # is 2 mm per stall_s; measured: stuck at T-bar's push point for 20 s, every run), so the rule watches
+    # the progress relative to the estimated hole instead: stalled when the distance to the point being
+    # approached (in tolerances, in the estimate's frame) has not come below its best by stall_m for
+    # stall_s. Not the relative pose itself: along what the contact leaves unobserved a moving part's
+    # estimate random-walks by more than stall_m a second, so a jammed peg "moves" relative to it
+    # (measured, round-in-square: the tilted peg jammed on the far rim for 20 s, its estimated y wandering
+    # +-5 mm, never stalled, `no_progress` in 2 of 2 static runs). With this rule (session 18, realtime, 3 runs
+    # per pair, Publication 4's offsets): 2 mm/s 9/9 against 6/9 (round-in-square 3/3 against 0/3 in every
+    # session before), 10 mm/s 5/9 (1/3, 3/3, 1/3) against 4/9 (1/3, 0/3, 3/3) the session before.
     stall_relative: bool = False
     # flexasm's additions, for time. take_reached: in free space, every point already within d_T,max /
     # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm
@@ -166,6 +173,7 @@ class AdaptivePathExecutor:
         if self.stall_s is not None and not self.stall_s > 0:
             raise ConfigError("stall_s", self.stall_s, "must be > 0 or None")
         self._anchor: tuple[float, np.ndarray] | None = None  # (t, H_BD) when the last motion was seen
+        self._best: tuple[float, float] | None = None  # stall_relative: (t, distance in tolerances) of the best
         self._blocked: float | None = None  # after a stall: how far (in tolerances) the point it stalled at was
         self._walk_from: np.ndarray | None = None  # ... and the pose it was at the last cycle
         # Path length (translation) from each point to the last, for `remaining`.
@@ -200,6 +208,16 @@ class AdaptivePathExecutor:
     def _stalled(self, t: float | None, H_BD: np.ndarray) -> bool:
         return self._still(t, H_BD) and t - self._anchor[0] >= self.stall_s
 
+    def _no_progress(self, t: float | None, d: float) -> bool:
+        """stall_relative's rule: the distance d (in tolerances) to the point has not come below its best by
+        stall_m for stall_s."""
+        if self.stall_s is None or t is None:
+            return False
+        if self._best is None or d < self._best[1] - self.stall_m / self.d_T_max:
+            self._best = (t, d)
+            return False
+        return t - self._best[0] >= self.stall_s
+
     def _walking(self, H_BD: np.ndarray) -> bool:
         """After a stall, whether the part is still stuck: it moved less than stall_m since the last cycle. A
         position, not the pose: a round peg jammed sideways still turns about its axis with T-bar's twist."""
@@ -218,7 +236,7 @@ class AdaptivePathExecutor:
         """Go to the last point at once (at the estimated goal: the points between it and the press below the
         bottom would each wait for the stall rule; measured 2-3 s on the round peg)."""
         self.l = len(self.path) - 1
-        self._anchor, self._blocked = None, None
+        self._anchor, self._blocked, self._best = None, None, None
 
     def remaining(self, H_BC_hat: np.ndarray, H_BD: np.ndarray) -> float:
         """The estimated way still to go (m): from D to the point being approached, then along the path to its
@@ -253,17 +271,18 @@ class AdaptivePathExecutor:
             d_T, d_R = distances(H_CD_hat, self.path.H_CD[self.l])
             if d_T < self.d_T_max and d_R < self.d_R_max:  # reached: schedule the next point (line 13-14)
                 self.l += 1
-                self._anchor, self._blocked = None, None
+                self._anchor, self._blocked, self._best = None, None, None
                 if self.take_reached and (free or (self.take_reached_final and self.l > self._final_run)):
                     continue
             elif self._walking(H_moved) and self._in_tolerances(d_T, d_R) <= self._blocked:
                 self.l += 1  # no farther than the point it stalled at, and still stuck: blocked as well
                 self.n_stalled += 1
-                self._anchor = None
-            elif self._stalled(t, H_moved):
+                self._anchor, self._best = None, None
+            elif (self._no_progress(t, self._in_tolerances(d_T, d_R)) if self.stall_relative
+                  else self._stalled(t, H_moved)):
                 self.n_stalled += 1
                 self._blocked, self._walk_from = self._in_tolerances(d_T, d_R), H_moved
-                self._anchor = None  # a farther point waits stall_s again
+                self._anchor, self._best = None, None  # a farther point waits stall_s again
                 self.l += 1
             break
         H_CT_l = self.path.H_CD[self.l]
