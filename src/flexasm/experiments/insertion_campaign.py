@@ -145,8 +145,16 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # within 2 s instead of 4.5 of 10 mm/s after 7 s, but the cloud spreads while the arm hides the hole), the
 # search gated to contact (`search_tau: 3`) 1/9, the search samplers kept inside the prior's support 3/9,
 # `sigma_v: 0.3e-3` 4/9; the baseline 4/9 the same day (docs/notes/session-17.md).
+# The visual likelihood's Sigma_v 3 px instead of Publication 4's 10 px (session 18): the rendered detector
+# finds a whole opening within 0.6 px (`tests/test_camera_render.py`), and the simulated camera is the model
+# exactly; 10 px (5 mm at the hole) is a real camera's calibration. With 10 px the cloud, narrower than the
+# likelihood, barely weighs its own particles, and the estimate of the carried hole lagged it by 13-20 mm
+# when the arm hid it (traced, session 17-18). Measured (realtime, 3 runs per pair, after the stall rule of
+# `AdaptivePathExecutor.stall_relative`): 10 mm/s 8/9 (square 2/3, round-in-square 3/3, round 3/3) against
+# 5/9, and on nine further offsets 6/9 (1/3, 2/3, 3/3) against 1/9 (0/3, 0/3, 1/3); 2 mm/s 9/9 against 9/9.
+# A real camera sets what its calibration gives.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection", "sigma_f": 20.0}
+                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0}
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
 # 3 of 9 `--quick` runs, with estimates 0.3-1.1 mm off).
 PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0}
