@@ -161,3 +161,58 @@ def test_non_rigid_camera_pose_is_refused():
     with pytest.raises(ConfigError, match="rigid") as e:
         CameraSensorConfig(H_BV=H)
     assert e.value.field == "camera.H_BV"
+
+
+def _ray_miss(cam, uv, p_B) -> float:
+    """Distance of the point p_B from the camera model's ray through pixel uv."""
+    o, d = cam.ray(np.asarray(uv, dtype=float)[None])
+    r = p_B - o
+    return float(np.linalg.norm(r - (r @ d[0]) * d[0]))
+
+
+@pytest.mark.parametrize("error_mm, error_deg", [((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)),
+                                                  ((2.0, -1.0, 3.0), (0.0, 0.0, 0.0))])
+def test_calibration_error_moves_the_camera_that_takes_the_images(error_mm, error_deg):
+    _, wc = _workcell(offset_mm=(12.0, -8.0, 0.0))
+    cfg = CameraSensorConfig(render=False, fallback_sigma_px=0.0, calibration_error_mm=error_mm,
+                             calibration_error_deg=error_deg)
+    sensor = CameraSensor(wc, cfg, np.random.default_rng(0))
+    det = sensor.maybe_detect(0.0)
+    p_C = wc.H_BC()[:3, 3]
+    assert det is not None and _ray_miss(sensor.camera, (det.u, det.v), p_C) < 1e-9  # taken by the moved camera
+    # The calibrated model (the estimator's) misses the hole by what the error predicts: a rotation by the
+    # angle it turns the pixel's direction times the range; a translation by its part across the ray.
+    model = cfg.pinhole()
+    o, d = sensor.camera.ray(np.array([[det.u, det.v]]))
+    R_err = se3.exp_so3(np.deg2rad(error_deg))
+    d_V = sensor.camera.H_BV[:3, :3].T @ d[0]
+    t_B = model.H_BV[:3, :3] @ (1e-3 * np.asarray(error_mm))
+    rng_m = np.linalg.norm(p_C - o)
+    expected = rng_m * np.linalg.norm(np.cross(d_V, R_err @ d_V)) + np.linalg.norm(t_B - (t_B @ d[0]) * d[0])
+    miss = _ray_miss(model, (det.u, det.v), p_C)
+    assert miss == pytest.approx(expected, rel=0.02) and miss > 1.5e-3
+    assert np.allclose(CameraSensorConfig().pinhole().H_BV, CameraSensorConfig().true_pinhole().H_BV)
+
+
+def test_bad_calibration_error_is_refused():
+    with pytest.raises(ConfigError, match="three finite") as e:
+        CameraSensorConfig(calibration_error_deg=(0.1, float("nan"), 0.0))
+    assert e.value.field == "camera.calibration_error_deg"
+
+
+def test_publication_4_camera_is_off_by_a_few_mm_at_the_hole():
+    """The experiment's camera error as documented (3.7 mm in the table plane at the hole); zeros: ideal."""
+    from flexasm.experiments.insertion_campaign import PUB4_CAMERA_ERROR, moving_hole_camera, moving_hole_cases
+
+    p_C = np.array([TABLE_XY[0], TABLE_XY[1], 0.06])
+    cfg = moving_hole_camera(PUB4_CAMERA_ERROR)
+    uv = cfg.true_pinhole().project(p_C[None])
+    o, d = cfg.pinhole().ray(uv)
+    hit = o + (p_C[2] - o[2]) / d[0, 2] * d[0]  # the calibrated model's ray meets the hole's plane
+    assert 1e3 * np.linalg.norm(hit - p_C) == pytest.approx(3.65, abs=0.05)
+    ideal = moving_hole_camera()
+    assert np.allclose(ideal.true_pinhole().H_BV, ideal.pinhole().H_BV)
+    cases = moving_hole_cases(runs=1, quick=True)
+    assert all(c.camera_error == PUB4_CAMERA_ERROR for c in cases)
+    assert all(c.camera_error == ((0.0,) * 3,) * 2 for c in moving_hole_cases(runs=1, quick=True,
+                                                                             camera_error=((0, 0, 0), (0, 0, 0))))

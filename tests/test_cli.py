@@ -44,6 +44,8 @@ def test_sim_run_json_prints_one_object_and_records(tmp_path):
     (["sim", "run", "round-peg", "--offset", "1,2"], "--offset"),
     (["sim", "run", "round-peg", "--offset", "a,b,c"], "--offset"),
     (["log", "import", "/nonexistent/log.csv", "OUT"], "log.csv"),
+    (["experiment", "moving-hole", "--smoke", "--out", "OUT", "--camera-error", "1,2"], "--camera-error"),
+    (["experiment", "moving-hole", "--smoke", "--out", "OUT", "--camera-error", "1,2,nan"], "--camera-error"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, needle, tmp_path):
     r = run(*args, cwd=tmp_path)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -37,16 +38,16 @@ err = Console(stderr=True)
 DEMO_OFFSET_MM = "5,0,0"
 
 
-def parse_offset(text: str | None) -> list[float]:
+def parse_offset(text: str | None, option: str = "--offset") -> list[float]:
     """'x,y,z[,alpha,beta,gamma]' in mm and deg."""
     if not text:
         return [0.0] * 6
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
-        raise ConfigError("--offset", text, "needs comma-separated numbers: x,y,z mm [,alpha,beta,gamma deg]") from None
-    if len(vals) not in (3, 6):
-        raise ConfigError("--offset", text, "needs 3 (x,y,z mm) or 6 values (plus alpha,beta,gamma deg)")
+        raise ConfigError(option, text, "needs comma-separated numbers: x,y,z mm [,alpha,beta,gamma deg]") from None
+    if len(vals) not in (3, 6) or not all(map(math.isfinite, vals)):
+        raise ConfigError(option, text, "needs 3 (x,y,z mm) or 6 finite values (plus alpha,beta,gamma deg)")
     return vals + [0.0] * (6 - len(vals))
 
 
@@ -266,6 +267,9 @@ def experiment_moving_hole(
     modalities: bool = typer.Option(True, "--modalities/--no-modalities", help="also the Fig. 16 comparison"),
     smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
     friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
+    camera_error: Optional[str] = typer.Option(
+        None, "--camera-error", help="the camera's calibration error x,y,z mm[,rx,ry,rz deg] in its frame; "
+        "0,0,0 an ideal camera (default: PUB4_CAMERA_ERROR, 3.7 mm at the hole)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
     as_json: bool = typer.Option(False, "--json"),
@@ -276,7 +280,11 @@ def experiment_moving_hole(
     from flexasm.experiments.insertion_campaign import (GOALS_MOVING_HOLE, PAPER_MOVING_HOLE, moving_hole_cases,
                                                         run_campaign, smoke, summarise, write_json)
 
-    cases = moving_hole_cases(runs, modalities=modalities, quick=quick, friction=friction)
+    kw = {}
+    if camera_error is not None:
+        e = parse_offset(camera_error, "--camera-error")
+        kw["camera_error"] = (tuple(e[:3]), tuple(e[3:]))
+    cases = moving_hole_cases(runs, modalities=modalities, quick=quick, friction=friction, **kw)
     if smoke_run:
         cases = smoke(cases)
     with _progress(not as_json) as prog:

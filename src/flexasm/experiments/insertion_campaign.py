@@ -43,6 +43,7 @@ class Case:
     estimator: dict = field(default_factory=dict)  # EstimatorConfig fields over Publication 5's
     speed: float = 0.0  # m/s of the carried hole (Publication 4), 0: static
     camera: bool = False  # the fixed camera of Publication 4, its detections fused
+    camera_error: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # its calibration error: translation mm, rotation deg
     friction: float | None = None  # sliding friction between the parts; None: the parts' own (0.3)
 
 
@@ -153,14 +154,25 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # `AdaptivePathExecutor.stall_relative`): 10 mm/s 8/9 (square 2/3, round-in-square 3/3, round 3/3) against
 # 5/9, and on nine further offsets 6/9 (1/3, 2/3, 3/3) against 1/9 (0/3, 0/3, 1/3); 2 mm/s 9/9 against 9/9.
 # A real camera sets what its calibration gives.
+# Stops (`ConstantVelocity.stop_rate` 0.2/s, session 13's value, session 19): at 10 mm/s the carried hole
+# stops at 10.6 s, while the arm hides it; the constant-velocity prior ran on at 10 mm/s and the peg landed
+# 30-45 mm off. Measured with the camera's calibration error (`PUB4_CAMERA_ERROR`), realtime, 3 runs per pair:
+# 10 mm/s 9/9 against 5/9 without stops, and on nine further offsets (seed 18) see docs/notes/session-19.md;
+# 2 mm/s 7/9 against 8/9 (the hole never stops there; the runs took 25-70 s against 25-38 s).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0}
+                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2}
+# The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
+# choice for a hand-eye calibrated camera 1.5 m away: the calibrated model's ray through the hole's image
+# misses it by 3.7 mm in the table plane (2.8, -2.3 mm), 6 px. Publication 4's camera was a real one, and
+# with an ideal camera vision alone tracked the moving hole (3/3 at sigma_px 3, session 18); with this error
+# vision alone 2/3, vision + touch 3/3 (session 19).
+PUB4_CAMERA_ERROR = ((1.0, -1.0, 2.0), (0.05, 0.05, 0.0))
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
 # 3 of 9 `--quick` runs, with estimates 0.3-1.1 mm off).
 PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0}
 
 
-def moving_hole_camera():
+def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))):
     """Publication 4's camera, 1.5 m from the hole; flexasm places it 35 deg off the vertical on the side away
     from the arm, which would otherwise hide the hole as soon as the peg approaches (measured with the camera
     straight above: no detection once the peg is within about 60 mm)."""
@@ -170,13 +182,16 @@ def moving_hole_camera():
     th = np.deg2rad(35.0)
     target = (TABLE_XY[0], TABLE_XY[1], 0.06)
     H_BV = looking_at((TABLE_XY[0] + 1.5 * np.sin(th), TABLE_XY[1], 0.06 + 1.5 * np.cos(th)), target)
-    return CameraSensorConfig(H_BV=H_BV)
+    err_mm, err_deg = calibration_error
+    return CameraSensorConfig(H_BV=H_BV, calibration_error_mm=tuple(err_mm), calibration_error_deg=tuple(err_deg))
 
 
 def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False,
-                      friction: float | None = None) -> list[Case]:
+                      friction: float | None = None, camera_error=PUB4_CAMERA_ERROR) -> list[Case]:
     """Publication 4 Sec. 6: each pair with the hole carried at each speed (vision + touch), offsets drawn in
-    +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the round pair."""
+    +-5 mm; and the modality comparison (touch, vision, both; static and moving at 2 mm/s) on the round pair.
+    camera_error: the camera's calibration error ((x, y, z) mm, (rx, ry, rz) deg); zeros: an ideal camera."""
+    camera_error = tuple(tuple(float(v) for v in e) for e in camera_error)
     rng = np.random.default_rng(4)
     unc = ("uniform", (10e-3, 10e-3, 5e-3), (0.0, 0.0, 0.0))
     cases = []
@@ -187,7 +202,7 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
                 off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
                 cases.append(Case(f"{pair} {1e3 * v:.0f} mm/s", pair, off, "tilt-and-align", unc, seed=i,
                                   overrides=PUB4_SKILL, estimator=PUB4_ESTIMATOR, speed=v, camera=True,
-                                  friction=friction))
+                                  camera_error=camera_error, friction=friction))
     if modalities:
         for moving in (False, True):
             for mod in ("touch", "vision", "both"):
@@ -196,7 +211,8 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
                     est = {**PUB4_ESTIMATOR, "tactile": mod != "vision"}
                     cases.append(Case(f"modality {mod}, {'moving' if moving else 'static'}", MODALITY_PAIR, off,
                                       "tilt-and-align", unc, seed=50 + i, overrides=PUB4_SKILL, estimator=est,
-                                      speed=0.002 if moving else 0.0, camera=mod != "touch", friction=friction))
+                                      speed=0.002 if moving else 0.0, camera=mod != "touch",
+                                      camera_error=camera_error, friction=friction))
     return cases
 
 
@@ -218,7 +234,7 @@ def run_case(c: Case) -> dict:
 
         motion = Carried(speed=c.speed)
     if c.camera:
-        camera = moving_hole_camera()
+        camera = moving_hole_camera(c.camera_error)
     t0 = time.perf_counter()
     try:
         run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)),
@@ -239,6 +255,7 @@ def run_case(c: Case) -> dict:
             "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
+            "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
             "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0),
             "stall_checks": run.details.get("stall_checks", 0)}
 

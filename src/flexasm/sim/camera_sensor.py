@@ -3,7 +3,8 @@
 A monocular camera about 1.5 m above the table, 1620 x 1220 px, whose blob
 detector reports the centre of the hole opening at 18 Hz. Images come from
 MuJoCo's offscreen renderer with the render camera set to exactly the
-`PinholeCamera` the estimator uses; the detector is OpenCV on the RGB image,
+`PinholeCamera` the estimator uses, moved by the configured calibration error
+(zero by default: an ideal calibration); the detector is OpenCV on the RGB image,
 so it sees what a real camera would: occlusion by the arm and the held part
 included.
 
@@ -107,6 +108,12 @@ class CameraSensorConfig:
     min_solidity: float = 0.9  # area / convex-hull area: a hole cut by an occluder is not reported
     dark_cap_depth: float = 0.5e-3  # m below the entrance C where the hole's darkness is painted
     dark_cap_rgb: tuple[float, float, float] = (0.08, 0.08, 0.09)  # the look of a 60 mm deep blind hole
+    # Calibration error: `H_BV` is the pose the program was calibrated to (what the estimator uses); the
+    # images are taken from H_BV exp(error), the error a translation (mm) and a rotation vector (deg) in V.
+    # Zero: an ideal calibration. A hand-eye calibration at 1.5 m is good to a few mm (flexasm's choice for
+    # Publication 4's experiment, `insertion_campaign.PUB4_CAMERA_ERROR`).
+    calibration_error_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    calibration_error_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         H = np.asarray(self.H_BV, dtype=float)
@@ -120,12 +127,24 @@ class CameraSensorConfig:
             raise ConfigError("camera.fovy_deg", self.fovy_deg, "must lie in (0, 180) deg")
         if not self.rate_hz > 0:
             raise ConfigError("camera.rate_hz", self.rate_hz, "must be > 0")
+        for name in ("calibration_error_mm", "calibration_error_deg"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ConfigError(f"camera.{name}", getattr(self, name), "needs three finite numbers")
+            object.__setattr__(self, name, tuple(float(a) for a in v))
         if not self.fallback_sigma_px >= 0 or not self.occlusion_px >= 0:
             raise ConfigError("camera.fallback_sigma_px", (self.fallback_sigma_px, self.occlusion_px),
                               "noise and occlusion radius must be >= 0")
 
     def pinhole(self) -> PinholeCamera:
+        """The calibrated camera: the model the estimator is given."""
         return PinholeCamera.from_fovy(self.H_BV, self.fovy_deg, self.width, self.height)
+
+    def true_pinhole(self) -> PinholeCamera:
+        """The camera that takes the images: the calibrated one moved by the calibration error."""
+        H_VVtrue = se3.make_pose(se3.exp_so3(np.deg2rad(self.calibration_error_deg)),
+                                 1e-3 * np.asarray(self.calibration_error_mm))
+        return PinholeCamera.from_fovy(self.H_BV @ H_VVtrue, self.fovy_deg, self.width, self.height)
 
 
 class CameraSensor:
@@ -140,7 +159,7 @@ class CameraSensor:
         self.wc = workcell
         self.cfg = config
         self.rng = rng  # the fallback's pixel noise
-        self._camera = self.cfg.pinhole()
+        self._camera = self.cfg.true_pinhole()  # renders and detects; the estimator gets `cfg.pinhole()`
         self._check_geometry(workcell.H_BC() if H_BCbar is None else np.asarray(H_BCbar, dtype=float))
         self._period = 1.0 / self.cfg.rate_hz
         self._next_t = 0.0
@@ -164,7 +183,8 @@ class CameraSensor:
 
     @property
     def camera(self) -> PinholeCamera:
-        """The camera model the estimator uses: the same intrinsics and pose as the rendered images."""
+        """The camera that takes the images (ground truth); the estimator's model is `cfg.pinhole()`, the
+        same where the calibration error is zero."""
         return self._camera
 
     # -- configuration checks ------------------------------------------------------
