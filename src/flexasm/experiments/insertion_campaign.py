@@ -157,8 +157,8 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # Stops (`ConstantVelocity.stop_rate` 0.2/s, session 13's value, session 19): at 10 mm/s the carried hole
 # stops at 10.6 s, while the arm hides it; the constant-velocity prior ran on at 10 mm/s and the peg landed
 # 30-45 mm off. Measured with the camera's calibration error (`PUB4_CAMERA_ERROR`), realtime, 3 runs per pair:
-# 10 mm/s 9/9 against 5/9 without stops, and on nine further offsets (seed 18) see docs/notes/session-19.md;
-# 2 mm/s 7/9 against 8/9 (the hole never stops there; the runs took 25-70 s against 25-38 s).
+# 10 mm/s 9/9 against 5/9 without stops, and 6/9 against 4/9 on nine further offsets; 2 mm/s 7/9 against
+# 8/9 and 6/9 against 6/9 (the hole never stops there; the runs took a mean 40 s against 28 s).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2}
 # The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
