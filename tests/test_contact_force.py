@@ -240,3 +240,49 @@ def test_the_support_fit_never_explains_less_and_leaves_free_hypotheses_alone():
     pulled = dc_replace(m, tau_ext=-np.asarray(m.tau_ext))
     ll = TactileLikelihood(ev, mu=0.3, sigma_f=5.0, support_fit=2.0).log_likelihood(X, pulled)
     assert np.all(np.isfinite(ll))
+
+
+def _stand_on_one_wall(x=-0.008):
+    """Press the 40 mm profile onto the fixture, `x` beside the slot (the hole at its nominal pose): its -x side
+    rests on the -x wall's top, its +x side hangs over the gap between the walls."""
+    inst = get_scenario("profile-fixture").build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
+    wc = Workcell(inst.workcell)
+    robot = SimRobot(wc, np.random.default_rng(0))
+
+    def go(p, steps):
+        robot.command(ImpedanceCommand(H_BD=inst.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(p)),
+                                       max_linear_velocity=0.02, oscillation=NO_OSCILLATION))
+        return [(robot.measure(), robot.latest_ground_truth) for _ in range(steps)]
+
+    go((x, 0.0, 0.01), 90)
+    samples = go((x, 0.0, -0.006), 120)  # 6 mm below the top: ~18 N at 3000 N/m
+    return inst, robot, [(m, gt) for m, gt in samples[60:] if gt.contact_force > 5.0]
+
+
+def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():
+    """Oracle: MuJoCo. Standing 8 mm beside the slot, the profile rests on one wall; the mirror hypothesis (the
+    fixture 16 mm further, the profile on the other wall) explains the force as well, only its moment (18 N at
+    ~16 mm from D, 0.3 Nm) differs. With the locally guided profile's sigma_tau = 1 Nm (twice the simulated
+    joint noise) the truth wins by ~0.08 nats a measurement, e^2 and more within the 1.8 s here; at the papers'
+    5 Nm by a hundredth of that (session 20: the failed runs of that grid held the mirror image for 60 s)."""
+    inst, robot, standing = _stand_on_one_wall()
+    assert len(standing) > 30, "the profile did not stand on the wall"
+    cfg = EstimatorConfig(contact_application="pressure")
+    contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
+    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+    z = np.linspace(0.0, 0.3e-3, 31)  # raised 0..0.3 mm: the virtual contact needs a little penetration
+    hyp = {name: np.stack([np.full(len(z), x), np.zeros(len(z)), z], axis=1)
+           for name, x in (("truth", 0.0), ("mirror", -0.016))}
+    for name, X in hyp.items():
+        assert (ev.query(X, standing[0][0].q).state != 0).sum() > 10, name
+    margin, residual = {}, {}
+    for sigma_tau in (1.0, 5.0):
+        lik = TactileLikelihood(ev, sigma_tau=sigma_tau, mu=0.3, sigma_f=20.0)
+        margin[sigma_tau] = sum(np.max(lik.log_likelihood(hyp["truth"], m)) - np.max(lik.log_likelihood(hyp["mirror"], m))
+                                for m, _ in standing)
+        residual[sigma_tau] = {name: np.median([np.min(np.linalg.norm(lik.residual(X, m)[0], axis=1))
+                                                for m, _ in standing]) for name, X in hyp.items()}
+    # Measured: 0.04 Nm left at the truth, 0.26 Nm at the mirror; 4.76 nats over the 60 samples at 1 Nm, 0.04 at 5.
+    assert residual[1.0]["truth"] < 0.3 * residual[1.0]["mirror"]
+    assert margin[1.0] > 2.0
+    assert margin[5.0] < 0.1 * margin[1.0]

@@ -113,8 +113,14 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # Locally guided: the contact force's magnitude fitted around k_C d, as for the round peg above (the
         # profile stands on the fixture's top beside the slot as the round peg on its face). Measured (session
         # 16, realtime): 18/20 and 16/20 (30.8 and 25.2 s) against 14/20 (27.8 s) in session 15; the failures stood
-        # on the fixture's top, tilted 7-11 deg.
-        est = {"sigma_f": 20.0} if strategy == "locally-guided" else {}
+        # on the fixture's top, tilted 7-11 deg. Session 20 traced them (all at x = +2..+4 mm): the profile
+        # stood with one side on a wall's top and the estimate held the mirror image, the profile on the other
+        # wall, 10-12 mm off in x. The moment that tells the sides apart (20 N at ~20 mm, 0.4 Nm) is far below
+        # sigma_tau = 5 Nm (session 2 saw the same for the y sides); with the force at the pressure centre and
+        # sigma_tau = 1 Nm, as the round peg above, it counts. Measured (realtime, the same day): 20/20 twice
+        # (17.4 and 23.3 s, 2 and 6 retries in all) against 16/20 (34.0 s, 27 retries) with sigma_f alone.
+        est = ({"sigma_f": 20.0, "contact_application": "pressure", "sigma_tau": 1.0}
+               if strategy == "locally-guided" else {})
         cases += [Case("profile", "profile-fixture", (x, y, 0.0), strategy, unc, seed=100 + i, estimator=est)
                   for i, (x, y) in enumerate((x, y) for x in gx for y in gy)]
     return cases
