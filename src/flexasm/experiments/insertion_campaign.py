@@ -165,8 +165,14 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 30-45 mm off. Measured with the camera's calibration error (`PUB4_CAMERA_ERROR`), realtime, 3 runs per pair:
 # 10 mm/s 9/9 against 5/9 without stops, and 6/9 against 4/9 on nine further offsets; 2 mm/s 7/9 against
 # 8/9 and 6/9 against 6/9 (the hole never stops there; the runs took a mean 40 s against 28 s).
+# The contact force at the pressure centre and sigma_tau = 1 Nm, as the locally guided grids (session 20):
+# the moment of a peg held up by part of its face says on which side the support lies, and at the papers'
+# 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, the two sets
+# of offsets of the stops above): 10 mm/s 9/9 and 9/9 (35.0 and 38.2 s) against the stops' 9/9 and 6/9;
+# 2 mm/s 9/9 and 9/9 (30.6 and 33.1 s) against 7/9 and 6/9.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2}
+                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
+                  "contact_application": "pressure", "sigma_tau": 1.0}
 # The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
 # choice for a hand-eye calibrated camera 1.5 m away: the calibrated model's ray through the hole's image
 # misses it by 3.7 mm in the table plane (2.8, -2.3 mm), 6 px. Publication 4's camera was a real one, and
