@@ -167,9 +167,9 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 8/9 and 6/9 against 6/9 (the hole never stops there; the runs took a mean 40 s against 28 s).
 # The contact force at the pressure centre and sigma_tau = 1 Nm, as the locally guided grids (session 20):
 # the moment of a peg held up by part of its face says on which side the support lies, and at the papers'
-# 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, the two sets
-# of offsets of the stops above): 10 mm/s 9/9 and 9/9 (35.0 and 38.2 s) against the stops' 9/9 and 6/9;
-# 2 mm/s 9/9 and 9/9 (30.6 and 33.1 s) against 7/9 and 6/9.
+# 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, rendered camera,
+# the nine further offsets of the stops above): 10 mm/s 8/9 against the stops' 6/9, 2 mm/s 8/9 against 6/9;
+# with the camera's fallback (no OSMesa) on both sets 9/9 at each speed.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
                   "contact_application": "pressure", "sigma_tau": 1.0}
