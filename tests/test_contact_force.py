@@ -170,10 +170,10 @@ def test_correlated_torques_count_by_the_time_between_measurements():
         TactileLikelihood(ev, correlation_s=0.0)
 
 
-def _stand_flat_beside_the_hole(offset=0.025):
-    """Press the upright round peg (79 mm) flat onto the top face of the 80 mm hole, `offset` beside the axis,
-    and hold it there: it overlaps the opening and stands on the crescent of face around it."""
-    inst = get_scenario("round-peg-1mm").build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
+def _press_upright(scenario, x, below):
+    """Bring the held part upright 10 mm above the environment part's entrance, `x` beside its axis, then
+    command it `below` under the entrance and hold: the last 60 samples in contact (noise-free torques)."""
+    inst = get_scenario(scenario).build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
     wc = Workcell(inst.workcell)
     robot = SimRobot(wc, np.random.default_rng(0))
 
@@ -182,9 +182,15 @@ def _stand_flat_beside_the_hole(offset=0.025):
                                        max_linear_velocity=0.02, oscillation=NO_OSCILLATION))
         return [(robot.measure(), robot.latest_ground_truth) for _ in range(steps)]
 
-    go((offset, 0.0, 0.01), 90)
-    samples = go((offset, 0.0, -0.004), 120)  # 4 mm below the face: 12 N at 3000 N/m
+    go((x, 0.0, 0.01), 90)
+    samples = go((x, 0.0, -below), 120)
     return inst, robot, [(m, gt) for m, gt in samples[60:] if gt.contact_force > 5.0]
+
+
+def _stand_flat_beside_the_hole(offset=0.025):
+    """Press the upright round peg (79 mm) flat onto the top face of the 80 mm hole, `offset` beside the axis,
+    and hold it there: it overlaps the opening and stands on the crescent of face around it."""
+    return _press_upright("round-peg-1mm", offset, 0.004)  # 4 mm below the face: 12 N at 3000 N/m
 
 
 def test_a_face_held_up_anywhere_in_its_support_explains_the_torques_of_a_peg_standing_flat():
@@ -245,18 +251,7 @@ def test_the_support_fit_never_explains_less_and_leaves_free_hypotheses_alone():
 def _stand_on_one_wall(x=-0.008):
     """Press the 40 mm profile onto the fixture, `x` beside the slot (the hole at its nominal pose): its -x side
     rests on the -x wall's top, its +x side hangs over the gap between the walls."""
-    inst = get_scenario("profile-fixture").build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
-    wc = Workcell(inst.workcell)
-    robot = SimRobot(wc, np.random.default_rng(0))
-
-    def go(p, steps):
-        robot.command(ImpedanceCommand(H_BD=inst.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(p)),
-                                       max_linear_velocity=0.02, oscillation=NO_OSCILLATION))
-        return [(robot.measure(), robot.latest_ground_truth) for _ in range(steps)]
-
-    go((x, 0.0, 0.01), 90)
-    samples = go((x, 0.0, -0.006), 120)  # 6 mm below the top: ~18 N at 3000 N/m
-    return inst, robot, [(m, gt) for m, gt in samples[60:] if gt.contact_force > 5.0]
+    return _press_upright("profile-fixture", x, 0.006)  # 6 mm below the top: ~18 N at 3000 N/m
 
 
 def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():

@@ -168,9 +168,8 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # The contact force at the pressure centre and sigma_tau = 1 Nm, as the locally guided grids (session 20):
 # the moment of a peg held up by part of its face says on which side the support lies, and at the papers'
 # 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, rendered camera,
-# the offsets of the stops above): 10 mm/s 8/9 against the stops' 6/9 (the nine further offsets), 2 mm/s 8/9
-# and 8/9 against 6/9 and 7/9; every failure the square peg. With the camera's fallback (no OSMesa) 9/9 on
-# each of the four sets.
+# the four sets of offsets of the stops above): 10 mm/s 8/9 and 7/9 against the stops' 6/9 and 9/9, 2 mm/s
+# 8/9 and 8/9 against 6/9 and 7/9 (31/36 against 28/36). With the camera's fallback (no OSMesa) 9/9 on each.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
                   "contact_application": "pressure", "sigma_tau": 1.0}
