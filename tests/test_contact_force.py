@@ -170,21 +170,25 @@ def test_correlated_torques_count_by_the_time_between_measurements():
         TactileLikelihood(ev, correlation_s=0.0)
 
 
-def _press_upright(scenario, x, below):
+def _press_upright(scenario, x, below, tilt_y=0.0):
     """Bring the held part upright 10 mm above the environment part's entrance, `x` beside its axis, then
-    command it `below` under the entrance and hold: the last 60 samples in contact (noise-free torques)."""
+    command it `below` under the entrance and hold: the last 60 samples in contact (noise-free torques).
+    tilt_y: then turn the set-point by this angle (rad) about C's y axis and hold it (the last 30 samples)."""
     inst = get_scenario(scenario).build(sensor=SensorConfig(tau_sigma=0.0, lowpass_hz=None))
     wc = Workcell(inst.workcell)
     robot = SimRobot(wc, np.random.default_rng(0))
 
-    def go(p, steps):
-        robot.command(ImpedanceCommand(H_BD=inst.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(p)),
+    def go(p, steps, a=0.0):
+        robot.command(ImpedanceCommand(H_BD=inst.H_BCbar @ se3.make_pose(se3.exp_so3(np.array([0.0, a, 0.0])),
+                                                                         np.asarray(p)),
                                        max_linear_velocity=0.02, oscillation=NO_OSCILLATION))
         return [(robot.measure(), robot.latest_ground_truth) for _ in range(steps)]
 
     go((x, 0.0, 0.01), 90)
-    samples = go((x, 0.0, -below), 120)
-    return inst, robot, [(m, gt) for m, gt in samples[60:] if gt.contact_force > 5.0]
+    samples = go((x, 0.0, -below), 120)[60:]
+    if tilt_y:
+        samples = go((x, 0.0, -below), 60, tilt_y)[30:]
+    return inst, robot, [(m, gt) for m, gt in samples if gt.contact_force > 5.0]
 
 
 def _stand_flat_beside_the_hole(offset=0.025):
@@ -281,3 +285,33 @@ def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():
     assert residual[1.0]["truth"] < 0.3 * residual[1.0]["mirror"]
     assert margin[1.0] > 2.0
     assert margin[5.0] < 0.1 * margin[1.0]
+
+
+def test_a_round_peg_rocked_on_the_face_shows_the_side_of_the_hole():
+    """Oracle: MuJoCo. Standing flat 20 mm beside the hole, the round peg's contact carries the controller's
+    moment anywhere within the hull of the crescent that holds it up: rocked away from the hole (the set-point
+    turned 2 mrad, 0.6 Nm at 300 Nm/rad) it carries ~0.45 Nm, pressing at the far rim; rocked towards the hole
+    only ~0.06 Nm, where the face ends, and the peg tips. Held upright it carries none, and the force at the
+    crescent's pressure centre (~25 mm out) mispredicts 0.3 Nm at the truth, less for a hole farther away,
+    so the upright peg favours a hole far from it; rocked away, the truth wins. Why the locally guided round
+    grid rocks with 2 Nm (`locally_guided_cases`)."""
+    moment = {}
+    margin = {}
+    for tilt in (0.0, -2e-3, 2e-3):
+        inst, robot, s = _press_upright("round-peg-1mm", -0.020, 0.004, tilt_y=tilt)
+        assert len(s) > 20, f"the peg did not stand on the face (tilt {tilt})"
+        cfg = EstimatorConfig(contact_application="pressure")
+        contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
+        ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
+        W = [np.linalg.lstsq(ev.body_jacobian(m.q).T, np.asarray(m.tau_ext, float), rcond=None)[0] for m, _ in s]
+        moment[tilt] = float(np.median([w[4] for w in W]))  # about y in D, Nm
+        lik = TactileLikelihood(ev, sigma_tau=1.0, mu=0.3, sigma_f=20.0)
+        z = np.linspace(-0.1e-3, 0.2e-3, 31)
+        truth, far = (np.stack([np.full(len(z), x), np.zeros(len(z)), z], axis=1) for x in (0.0, 0.040))
+        margin[tilt] = sum(np.max(lik.log_likelihood(truth, m)) - np.max(lik.log_likelihood(far, m)) for m, _ in s)
+    # Measured: 0.001, 0.452 and -0.062 Nm; margins -1.65 nats over 60 samples upright, +2.48 over 30 rocked
+    # away, 0.02 rocked towards (the tipped peg's contact at the chord fits both holes).
+    assert abs(moment[0.0]) < 0.05
+    assert abs(moment[-2e-3]) > 5 * abs(moment[2e-3])
+    assert margin[0.0] < 0  # upright: the far hole explains the torques better
+    assert margin[-2e-3] > 1.0

@@ -76,18 +76,19 @@ def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
 
 def test_scenario_file_errors_name_the_field(tmp_path):
     f = tmp_path / "s.yaml"
-    f.write_text("base: round-peg\nuncertainty: {kind: uniform, position_mm: [2, 2, 2], colour: red}\n")
-    with pytest.raises(InputFileError, match=r"uncertainty\.colour"):
-        load_scenario(str(f))
-    f.write_text("base: round-peg\nestimator: {n: 100, sigma_tua: 5}\n")
-    with pytest.raises(InputFileError, match=r"estimator\.sigma_tua"):
-        load_scenario(str(f))
-    f.write_text("base: round-peg\nestimator: {n: 0}\n")
-    with pytest.raises(InputFileError, match="N"):
-        load_scenario(str(f))
-    f.write_text("held: {part: round_peg}\n")
-    with pytest.raises(InputFileError, match="both parts"):
-        load_scenario(str(f))
+    for text, match in (
+            ("base: round-peg\nuncertainty: {kind: uniform, position_mm: [2, 2, 2], colour: red}\n",
+             r"uncertainty\.colour"),
+            ("base: round-peg\nestimator: {n: 100, sigma_tua: 5}\n", r"estimator\.sigma_tua"),
+            ("base: round-peg\nestimator: {n: 0}\n", "N"),
+            ("base: round-peg\nskill: {oscillation: {amplitude: [3, 3, 0, 2, 2]}}\n",
+             r"oscillation\.amplitude.*6 finite numbers"),
+            ("base: round-peg\nskill: {oscillation: {amplitudes: [3, 3, 0, 2, 2, 0]}}\n",
+             r"oscillation\.amplitudes.*unknown"),
+            ("held: {part: round_peg}\n", "both parts")):
+        f.write_text(text)
+        with pytest.raises(InputFileError, match=match):
+            load_scenario(str(f))
     with pytest.raises(ConfigError, match="neither a file nor a built-in"):
         load_scenario("no-such-scenario")
 
@@ -103,7 +104,7 @@ def test_scenario_file_builds_what_it_says(tmp_path):
         "uncertainty: {kind: gaussian, position_mm: [2, 2, 1]}\n"
         "strategy: tilt-and-align\n"
         "estimator: {n: 200, sigma_tau: 4.0}\n"
-        "skill: {timeout_s: 30}\n")
+        "skill: {timeout_s: 30, oscillation: {amplitude: [3, 3, 0, 2, 2, 0]}}\n")
     sc = load_scenario(str(f))
     inst = sc.scenario.build()
     assert np.allclose(inst.H_BCbar[:3, 3], [0.62, 0.01, 0.06])
@@ -111,6 +112,8 @@ def test_scenario_file_builds_what_it_says(tmp_path):
     assert sc.uncertainty.kind == "gaussian" and np.allclose(sc.uncertainty.position, (2e-3, 2e-3, 1e-3))
     assert sc.config.strategy == "tilt-and-align" and sc.config.estimator.n == 200
     assert sc.config.estimator.sigma_tau == 4.0 and sc.config.timeout_s == 30
+    assert sc.config.oscillation.amplitude == (3.0, 3.0, 0.0, 2.0, 2.0, 0.0)
+    assert sc.config.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
 
 
 def test_insert_cli_refuses_bad_input_in_one_line(tmp_path):
@@ -166,6 +169,29 @@ def test_campaign_records_a_refused_case_and_goes_on():
                         ("uniform", (25e-3, 25e-3, 5e-3), (0.0, 0.0, 0.0))))
     assert row["outcome"] == "setup_failed" and not row["success"]
     assert "more than strategy 'tilt-and-align' handles" in row["reason"]
+
+
+@pytest.mark.slow
+def test_a_campaign_keeps_the_recordings_of_its_failed_runs_only(tmp_path):
+    """--record-failures: a run that fails leaves a recording that loads, with its measurements and ground
+    truth; a run that succeeds leaves none."""
+    from dataclasses import replace
+
+    from flexasm.experiments.insertion_campaign import locally_guided_cases, run_campaign
+    from flexasm.robot.recording import Recording
+
+    centre = next(c for c in locally_guided_cases(which=("round",)) if c.offset_mm[:2] == (0.0, 0.0))
+    ok = replace(centre, timing="lockstep", uncertainty=("uniform", (2e-3, 2e-3, 2e-3), (0.0, 0.0, 0.0)))
+    cut_short = replace(ok, overrides={**ok.overrides, "timeout_s": 1.0})
+    rows = run_campaign([ok, cut_short], tmp_path, workers=1, record_failures=True)
+    assert rows[0]["success"], rows[0]["reason"]
+    assert rows[0]["recording"] is None and not (tmp_path / "recordings" / "000-round").exists()
+    assert not rows[1]["success"] and rows[1]["outcome"] == "timeout"
+    rec = Recording.load(rows[1]["recording"])
+    assert Path(rows[1]["recording"]) == tmp_path / "recordings" / "001-round"
+    assert rec.ground_truth is not None and len(rec.ground_truth["t"]) > 0
+    assert 0.9 < rec.t[-1] - rec.t[0] < 3.0  # the second it ran (and the warm-up's measurement before it)
+    assert sorted(p.name for p in (tmp_path / "recordings").iterdir()) == ["001-round"]
 
 
 @pytest.mark.slow

@@ -204,6 +204,12 @@ def experiment_narrow_passage(
         _print_narrow_passage(result, out)
 
 
+def _print_recordings(rows: list[dict], record_failures: bool) -> None:
+    if record_failures:
+        kept = [r["recording"] for r in rows if r.get("recording")]
+        Console().print(f"recordings of the {len(kept)} failed runs: " + (", ".join(kept) if kept else "none"))
+
+
 @exp_app.command("locally-guided")
 def experiment_locally_guided(
     out: Path = typer.Option(Path("out/experiments/locally-guided"), help="folder for runs.jsonl and result.json"),
@@ -214,6 +220,8 @@ def experiment_locally_guided(
     friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
+    record_failures: bool = typer.Option(False, "--record-failures",
+                                         help="keep the recordings of the failed runs in OUT/recordings"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """Publication 5 Sec. V (simulated): locally guided insertion on the hole-offset grids, beside Table II."""
@@ -237,7 +245,7 @@ def experiment_locally_guided(
     with _progress(not as_json) as prog:
         task = prog.add_task("locally-guided", total=len(cases), t=0.0)
         rows = run_campaign(cases, out, workers, ray_address,
-                            progress=lambda k, n: prog.update(task, completed=k))
+                            progress=lambda k, n: prog.update(task, completed=k), record_failures=record_failures)
     result = summarise(rows, PAPER_LOCALLY_GUIDED, GOALS_LOCALLY_GUIDED)
     result["strategy"] = strategy
     write_json(result, out / "result.json")
@@ -257,6 +265,7 @@ def experiment_locally_guided(
     Console().print(t)
     Console().print(f"outcomes: {', '.join(f'{k}: {v}' for k, v in ((n, s['outcomes']) for n, s in result['summary'].items()))}")
     Console().print(f"runs and summary: {out / 'result.json'}")
+    _print_recordings(rows, record_failures)
 
 
 @exp_app.command("moving-hole")
@@ -272,6 +281,8 @@ def experiment_moving_hole(
         "0,0,0 an ideal camera (default: PUB4_CAMERA_ERROR, 3.7 mm at the hole)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
+    record_failures: bool = typer.Option(False, "--record-failures",
+                                         help="keep the recordings of the failed runs in OUT/recordings"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """Publication 4 Sec. 6 (simulated): vision and touch with a carried hole, beside Table 2 and Fig. 16."""
@@ -289,7 +300,8 @@ def experiment_moving_hole(
         cases = smoke(cases)
     with _progress(not as_json) as prog:
         task = prog.add_task("moving-hole", total=len(cases), t=0.0)
-        rows = run_campaign(cases, out, workers, ray_address, progress=lambda k, n: prog.update(task, completed=k))
+        rows = run_campaign(cases, out, workers, ray_address, progress=lambda k, n: prog.update(task, completed=k),
+                            record_failures=record_failures)
     result = summarise(rows, PAPER_MOVING_HOLE, GOALS_MOVING_HOLE)
     write_json(result, out / "result.json")
     if as_json:
@@ -303,6 +315,7 @@ def experiment_moving_hole(
                   ", ".join(f"{k} {v}" for k, v in s["outcomes"].items()))
     Console().print(t)
     Console().print(f"paper: {PAPER_MOVING_HOLE['mean_final_error_mm']} mm mean final error; runs: {out / 'result.json'}")
+    _print_recordings(rows, record_failures)
 
 
 @exp_app.command("automate")

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from flexasm.robot.interface import Oscillation
 
 # Publication 5, Table II (real robot).
 PAPER_LOCALLY_GUIDED = {
@@ -45,6 +48,7 @@ class Case:
     camera: bool = False  # the fixed camera of Publication 4, its detections fused
     camera_error: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # its calibration error: translation mm, rotation deg
     friction: float | None = None  # sliding friction between the parts; None: the parts' own (0.3)
+    record: str | None = None  # folder for the run's recording, kept only if the run fails (`run_campaign`)
 
 
 def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
@@ -75,6 +79,17 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # against 12/25 twice at 33 Hz; locally guided at 6.67 Hz 3/25 and 4/25 against 6-9/25 (not used).
         # The jammed peg walks T-bar's way back from the push point (InsertConfig.walk_blocked, session 11).
         ovr = {"filter_rate_hz": 6.67, "walk_blocked": True} if strategy == "tilt-and-align" else {}
+        # Locally guided: the oscillation rocks the peg with 2 Nm about x and y instead of Publication 4's 0.5 Nm.
+        # Standing flat on the face, the peg's contact carries whatever moment the controller applies, as long
+        # as the centre of pressure stays within the support's hull, so a peg held upright says little about
+        # where the hole is; rocked, the hull shows: measured (MuJoCo, the peg 20 mm beside the hole, 12 N), the
+        # contact carries 0.45 Nm rocked away from the hole (pressure at the far rim) but only 0.06 Nm towards
+        # it (at the chord where the face ends), and the peg tips. Realtime grids, first attempts only (no
+        # retries, 20 s): the hole found in 8/25 without the rocking, 12/25 at 0.5 Nm, 16/25 at 1 Nm, 14/25 at
+        # 2 Nm (13/25 inserted within the 20 s, the most). The whole grid at 2 Nm (session 21): 25/25 (25.2 s,
+        # 14 without a retry) against 22/25 (39.1 s, 8 without a retry) with 0.5 Nm the same day.
+        if strategy == "locally-guided":
+            ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0))}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole. The contact force at
         # the pressure centre explains it (the deepest point is one tip of the crescent), and sigma_tau = 1 Nm
@@ -251,7 +266,7 @@ def run_case(c: Case) -> dict:
     try:
         run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)),
                                   seed=c.seed, timing=TimingMode(c.timing), env_motion=motion, camera=camera,
-                                  part_friction=c.friction)
+                                  part_friction=c.friction, record=Path(c.record) if c.record else None)
     except FlexasmError as e:  # refused before the run (e.g. more uncertainty than the strategy handles)
         nan = float("nan")
         return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
@@ -259,7 +274,9 @@ def run_case(c: Case) -> dict:
                 "reason": " ".join(str(e).split()), "execution_time_s": nan, "position_error_mm": nan,
                 "rotation_error_deg": nan, "estimate_error_mm": nan, "max_contact_force_n": nan,
                 "median_compute_ms": nan, "wall_s": time.perf_counter() - t0, "speed_mm_s": 1e3 * c.speed,
-                "camera": "none"}
+                "camera": "none", "recording": None}
+    if c.record and run.success:  # only the failures are kept, for `flexasm estimate` and the plots
+        shutil.rmtree(c.record, ignore_errors=True)
     return {"case": c.case, "scenario": c.scenario, "strategy": c.strategy, "offset_mm": list(c.offset_mm),
             "seed": c.seed, "timing_mode": run.timing_mode, "success": run.success, "outcome": run.outcome,
             "reason": run.reason, "execution_time_s": run.execution_time_s,
@@ -269,7 +286,8 @@ def run_case(c: Case) -> dict:
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
             "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0),
-            "stall_checks": run.details.get("stall_checks", 0)}
+            "stall_checks": run.details.get("stall_checks", 0),
+            "recording": c.record if c.record and not run.success else None}
 
 
 def _init_worker(threads: int) -> None:
@@ -279,9 +297,17 @@ def _init_worker(threads: int) -> None:
 
 
 def run_campaign(cases: list[Case], out: Path, workers: int | None = None, ray_address: str | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Run every case; each finished run is appended to out/runs.jsonl at once (an interrupted campaign keeps it)."""
+                 progress: Callable[[int, int], None] | None = None, record_failures: bool = False) -> list[dict]:
+    """Run every case; each finished run is appended to out/runs.jsonl at once (an interrupted campaign keeps it).
+
+    record_failures: every run is recorded into out/recordings/NNN-case (with Ray: on the machine that ran it),
+    and the recordings of the successful runs are deleted; a failed run's row names its recording.
+    """
     out.mkdir(parents=True, exist_ok=True)
+    if record_failures:
+        rec = out / "recordings"
+        shutil.rmtree(rec, ignore_errors=True)  # a previous campaign's failures are not this one's
+        cases = [replace(c, record=str(rec / f"{i:03d}-{c.case}")) for i, c in enumerate(cases)]
     partial = out / "runs.jsonl"
     partial.unlink(missing_ok=True)
     rows: list[dict] = []

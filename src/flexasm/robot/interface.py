@@ -72,6 +72,18 @@ class Oscillation:
     amplitude: tuple[float, ...] = (3.0, 3.0, 0.0, 0.5, 0.5, 0.0)  # N, Nm; Pub. 4 Table 1
     frequency: tuple[float, ...] = (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Hz; Pub. 4 Table 1
 
+    def __post_init__(self):
+        for name in ("amplitude", "frequency"):
+            v = getattr(self, name)
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                a = None
+            if a is None or a.shape != (6,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+                raise ConfigError(f"oscillation.{name}", v, "must be 6 finite numbers >= 0 (fx, fy, fz in N or Hz, "
+                                  "mx, my, mz in Nm or Hz)")
+            object.__setattr__(self, name, tuple(float(x) for x in a))
+
     def wrench(self, t: float) -> np.ndarray:
         a = np.asarray(self.amplitude, dtype=float)
         f = np.asarray(self.frequency, dtype=float)

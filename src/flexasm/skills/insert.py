@@ -206,6 +206,14 @@ class InsertConfig:
     hist_bins: int = 100
 
     def __post_init__(self):
+        if isinstance(self.oscillation, dict):  # a scenario file's skill section
+            known = {"amplitude", "frequency"}
+            for k in self.oscillation:
+                if k not in known:
+                    raise ConfigError(f"oscillation.{k}", self.oscillation[k], "unknown (known: amplitude, frequency)")
+            object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
+        if not isinstance(self.oscillation, Oscillation):
+            raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
         if self.progress not in ("path", "goal"):
             raise ConfigError("progress", self.progress, "must be 'path' or 'goal'")
         if self.strategy not in STRATEGIES:
