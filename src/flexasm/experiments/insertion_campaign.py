@@ -91,7 +91,8 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         if strategy == "locally-guided":
             ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0))}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
-        # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole. The contact force at
+        # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole (session 21 measured
+        # that an upright peg's contact carries no moment, see above; the rocked peg's does). The contact force at
         # the pressure centre explains it (the deepest point is one tip of the crescent), and sigma_tau = 1 Nm
         # (twice the simulated joint noise; the residual at the true hole, force magnitude fitted, is ~0.56 Nm
         # per joint) lets it count. Measured (session 12, realtime): 15/25 and 11/25 against 9/25 with the defaults
