@@ -153,12 +153,48 @@ def first_bad_pose(H, tol):
 
 
 @njit(fastmath=True, cache=True)
+def _hull_support(hull, dirs, ux, uy, uz, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max, leaf_start, points, phi):
+    """hull (M,): h_m = max over the penetrating points p (phi > 0) of (p - Q) . (c_m e1 + s_m e2), with
+    (c_m, s_m) = dirs[m] and (e1, e2) `tactile.tangent_basis` of the force direction u: the support function of
+    the region that holds D up, in the plane across the force. The polygon {t : t . d_m <= h_m} contains that
+    region's projection and, for 16 directions evenly spread, lies within 2 % of its hull. M = 0: nothing to do."""
+    n_dir = hull.shape[0]
+    if n_dir == 0:
+        return
+    if abs(ux) < 0.9:  # the helper axis of `tangent_basis`: x, else y
+        e1x, e1y, e1z = 0.0, uz, -uy  # u x (1, 0, 0)
+    else:
+        e1x, e1y, e1z = -uz, 0.0, ux  # u x (0, 1, 0)
+    n1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x, e1y, e1z = e1x / n1, e1y / n1, e1z / n1
+    e2x, e2y, e2z = uy * e1z - uz * e1y, uz * e1x - ux * e1z, ux * e1y - uy * e1x
+    for m in range(n_dir):
+        hull[m] = -np.inf
+    for v_i in range(n_vis):
+        k = visited[v_i]
+        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
+            if leaf_max[leaf] > 0.0:
+                for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                    if phi[j] > 0.0:
+                        dx, dy, dz = points[j, 0] - qx, points[j, 1] - qy, points[j, 2] - qz
+                        t1 = dx * e1x + dy * e1y + dz * e1z
+                        t2 = dx * e2x + dy * e2y + dz * e2z
+                        for m in range(n_dir):
+                            hull[m] = max(hull[m], t1 * dirs[m, 0] + t2 * dirs[m, 1])
+    for m in range(n_dir):
+        if hull[m] == -np.inf:  # no point penetrates (cannot happen with dmax > 0): Q alone
+            hull[m] = 0.0
+
+
+@njit(fastmath=True, cache=True)
 def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max,
-               phi, support):
+               phi, support, hull_dirs, hull):
     """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
     support (6,): written with the penetration-weighted covariance (xx, xy, xz, yy, yz, zz, m^2 in D) of the
     penetrating points about their pressure centre, the spread of the region that holds D up (zero when free).
+    hull (M,): written with the support function of the penetrating points about Q in the plane across the
+    force (`_hull_support`; M = 0: not computed).
 
     Q is the deepest point, or with `pressure` (in contact) the penetration-weighted centroid of the
     penetrating points: every point with phi >= 0 is looked up either way (see below), so both are exact.
@@ -175,6 +211,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     ih = 1.0 / h  # radii in voxels below
     for c in range(6):
         support[c] = 0.0
+    for c in range(hull.shape[0]):
+        hull[c] = 0.0
     a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
     s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
     n_cl = cl_c.shape[0]
@@ -292,6 +330,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm == 0.0:
             return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
+        _hull_support(hull, hull_dirs, fx / norm, fy / norm, fz / norm, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max,
+                      leaf_start, points, phi)
         s = stiffness * dmax / norm
         return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
@@ -319,6 +359,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
     if norm == 0.0:  # the normals cancel exactly (a part squeezed symmetrically): no net direction
         return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
+    _hull_support(hull, hull_dirs, fx / norm, fy / norm, fz / norm, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max,
+                  leaf_start, points, phi)
     s = stiffness * dmax / norm  # |f| = k_C * d (eq. 3.18)
     return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
@@ -326,7 +368,7 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
 @njit(fastmath=True, cache=True)
 def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support):
+                 state, evaluated, support, hull_dirs, hull):
     cl_bound = np.empty(cl_c.shape[0])
     visited = np.empty(cl_c.shape[0], np.int64)
     leaf_max = np.empty(leaf_c.shape[0])
@@ -336,7 +378,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
         d, fx, fy, fz, qx, qy, qz, ne = _query_one(
             H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
             cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi,
-            support[i])
+            support[i], hull_dirs, hull[i])
         dist[i] = d
         state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
@@ -353,7 +395,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
 
 @njit(fastmath=True, cache=True)
 def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, hull_dirs):
     """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
     n = H.shape[0]
     dist = np.empty(n)
@@ -362,15 +404,16 @@ def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, l
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     support = np.empty((n, 6))
+    hull = np.empty((n, hull_dirs.shape[0]))
     _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support)
-    return dist, wrench, deepest, state, evaluated, support
+                 state, evaluated, support, hull_dirs, hull)
+    return dist, wrench, deepest, state, evaluated, support, hull
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, n_chunks):
+          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, hull_dirs, n_chunks):
     """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
 
     grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
@@ -384,7 +427,9 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
     here rather than in numpy, where two `where` passes cost more than the
     rest of the wrapper), evaluated (N,) int32 (points looked up), support (N, 6) the covariance of the
-    penetrating points about their pressure centre (see `_query_one`).
+    penetrating points about their pressure centre (see `_query_one`). hull_dirs (M, 2): unit directions in the
+    plane across the force of the support function hull (N, M) of the penetrating points (`_hull_support`;
+    M = 0: none).
     """
     n = H.shape[0]
     dist = np.empty(n)
@@ -393,12 +438,13 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     support = np.empty((n, 6))
+    hull = np.empty((n, hull_dirs.shape[0]))
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
         _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
                      leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated, support)
-    return dist, wrench, deepest, state, evaluated, support
+                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated, support, hull_dirs, hull)
+    return dist, wrench, deepest, state, evaluated, support, hull
 
 
 # ---------------------------------------------------------------- state only (eq. 3.19), with early exit

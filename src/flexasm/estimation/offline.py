@@ -19,7 +19,7 @@ from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity,
                                            GaussianSampler, PureDiffusion, SearchRate)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
-                                       TactileLikelihood)
+                                       TactileLikelihood, _valid_support_fit)
 from flexasm.geometry.parts import Part, get_part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 
@@ -45,9 +45,10 @@ class EstimatorConfig:
     mu: float = 0.0
     sigma_f: float | None = None  # N, `TactileLikelihood.sigma_f`; None: the papers' force k_C d
     torque_correlation_s: float | None = None  # s, `TactileLikelihood.correlation_s`; None: the papers' model
-    # Standard deviations of the penetrating points' spread within which the contact force may act
-    # (`TactileLikelihood.support_fit`, not in the papers); None: at the contact model's point (the papers).
-    support_fit: float | None = None
+    # Standard deviations of the penetrating points' spread within which the contact force may act, or "hull":
+    # anywhere within their hull (`TactileLikelihood.support_fit`, not in the papers); None: at the contact
+    # model's point (the papers).
+    support_fit: float | str | None = None
     # Project particles in contact onto the penetration that carries the measured force
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
@@ -166,8 +167,9 @@ class EstimatorConfig:
             raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
         if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
             raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
-        if self.support_fit is not None and not (np.isfinite(self.support_fit) and self.support_fit > 0):
-            raise ConfigError("support_fit", self.support_fit, "must be null or a finite number > 0 (standard deviations)")
+        if not _valid_support_fit(self.support_fit):
+            raise ConfigError("support_fit", self.support_fit,
+                              "must be null, 'hull' or a finite number > 0 (standard deviations)")
         if self.torque_correlation_s is not None and not (np.isfinite(self.torque_correlation_s)
                                                           and self.torque_correlation_s > 0):
             raise ConfigError("torque_correlation_s", self.torque_correlation_s, "must be null or a time > 0 in s")
@@ -235,13 +237,19 @@ def _part_from_generator(generator: str, role: str) -> Part:
     return get_part(name.strip(), **params)
 
 
+# Directions of the support function with `support_fit: hull`: the polygon lies within 1/cos(pi/16) - 1 = 2 %
+# of the region's hull.
+HULL_DIRECTIONS = 16
+
+
 def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     from flexasm.contact import ContactModel, PointShell, VoxelMap
 
     vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
     ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}),
                               edge_spacing=cfg.edge_spacing)
-    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application)
+    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application,
+                        hull_directions=HULL_DIRECTIONS if cfg.support_fit == "hull" else 0)
 
 
 def draw_prior(cfg: EstimatorConfig, n: int, rng: np.random.Generator, centre=None) -> np.ndarray:
