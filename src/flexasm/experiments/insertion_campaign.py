@@ -88,8 +88,15 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # retries, 20 s): the hole found in 8/25 without the rocking, 12/25 at 0.5 Nm, 16/25 at 1 Nm, 14/25 at
         # 2 Nm (13/25 inserted within the 20 s, the most). The whole grid at 2 Nm (session 21): 25/25 (25.2 s,
         # 14 without a retry) against 22/25 (39.1 s, 8 without a retry) with 0.5 Nm the same day.
+        # The moments rock at 3.0 and 2.8 Hz instead of Publication 4's 1.5 and 1.4 Hz: each swing that
+        # saturates the support's moment is a look at its hull, twice as many a second. Measured (session 22,
+        # realtime): 25/25 (17.8 s, 4 retries in all), 24/25 (17.1 s, median 13.1 s, 5 retries; the centre
+        # (0, 0) ended `estimator_collapsed` at 1.8 s, dropping into the hole) and 24/25 (16.9 s, 7 retries;
+        # (-20, -20) no_progress) against 24/25 (29.8 s, 21 retries) at 1.5/1.4 Hz the same day; at 5.0/4.6 Hz
+        # 23/25 (30.5 s, 21 retries); the forces at 3.0/4.0 Hz as well 25/25 (22.2 s, 11 retries).
         if strategy == "locally-guided":
-            ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0))}
+            ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0),
+                                              frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0))}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole (session 21 measured
         # that an upright peg's contact carries no moment, see above; the rocked peg's does). The contact force at
