@@ -297,3 +297,49 @@ def test_the_kernels_are_ready_before_the_skills_clock_starts(monkeypatch):
                               timing=TimingMode.LOCKSTEP)
     assert after_warm_up and run.max_contact_force_n > 1.0  # it touched
     assert _kernel_signatures() == after_warm_up
+
+
+@pytest.mark.parametrize("dwell", [0.5, 0.3])
+def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
+    """Oracle: MuJoCo. The check's pushes (`_LateralCheck`, 2 mm along C's axes, no press) at the skill's
+    5 Hz commands, with the round locally guided grid's rocking: the round peg 40 mm down the 1 mm clearance
+    hole moves within its clearance and passes; standing on the face 20 mm beside the hole it follows the
+    pushes and fails. Measured: ranges of 1.02 and 5.22 mm at 0.5 s a push, 0.92 and 3.11 mm at 0.3 s (the
+    round locally guided grid's `verify_s`), against the check's 2 mm."""
+    from flexasm.experiments.insertion_campaign import locally_guided_cases
+    from flexasm.geometry import se3
+    from flexasm.robot.interface import ImpedanceCommand
+    from flexasm.sim.robot import SimRobot
+    from flexasm.sim.workcell import Workcell
+    from flexasm.skills.insert import _LateralCheck
+
+    case = locally_guided_cases(which=("round",))[0]
+    cfg = InsertConfig(strategy="locally-guided", **case.overrides)
+    moved = {}
+    for where, (x, z) in {"in the hole": (0.0, -0.040), "beside it": (0.020, -0.004)}.items():
+        inst = get_scenario(case.scenario).build()
+        robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(0))
+
+        def go(H_BD, steps):
+            robot.command(ImpedanceCommand(H_BD=H_BD, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
+            for _ in range(steps):
+                m = robot.measure()
+            return m
+
+        H_CD = se3.make_pose(np.eye(3), np.array([x, 0.0, 0.01]))
+        go(inst.H_BCbar @ H_CD, 60)
+        H_press = se3.make_pose(np.eye(3), np.array([x, 0.0, z]))
+        m = go(inst.H_BCbar @ H_press, 120)
+        gt = robot.latest_ground_truth
+        check = _LateralCheck(m.t, se3.inv(gt.H_BC) @ gt.H_BD, H_press, 2e-3, dwell, gt.H_BC)
+        next_cmd = m.t
+        while not check.done(m.t):
+            if m.t >= next_cmd - 1e-9:
+                robot.command(ImpedanceCommand(H_BD=check.target(m.t, gt.H_BC), stiffness=cfg.stiffness,
+                                               oscillation=cfg.oscillation))
+                next_cmd += 1.0 / cfg.command_rate_hz
+            m = robot.measure()
+            check.observe(m.t, se3.inv(gt.H_BC) @ robot.latest_ground_truth.H_BD)
+        moved[where] = (check.passed, check.moved)
+    assert moved["in the hole"][0] and moved["in the hole"][1] < 1.5e-3, moved
+    assert not moved["beside it"][0] and moved["beside it"][1] > 2.5e-3, moved

@@ -94,9 +94,12 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # (0, 0) ended `estimator_collapsed` at 1.8 s, dropping into the hole) and 24/25 (16.9 s, 7 retries;
         # (-20, -20) no_progress) against 24/25 (29.8 s, 21 retries) at 1.5/1.4 Hz the same day; at 5.0/4.6 Hz
         # 23/25 (30.5 s, 21 retries); the forces at 3.0/4.0 Hz as well 25/25 (22.2 s, 11 retries).
+        # The check by feel holds each push 0.3 s instead of 0.5 s (1.2 s less a run): the peg beside the hole
+        # still follows the pushes by 3.1 mm, against 0.9 mm in the hole and the check's 2 mm (MuJoCo,
+        # `tests/test_insert_skill.py`). Measured (session 22, realtime): 25/25 (16.3 s, median 11.7 s).
         if strategy == "locally-guided":
             ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0),
-                                              frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0))}
+                                              frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0)), "verify_s": 0.3}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole (session 21 measured
         # that an upright peg's contact carries no moment, see above; the rocked peg's does). The contact force at
