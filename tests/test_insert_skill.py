@@ -259,6 +259,17 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
     assert not check.sank and check.passed
     check.observe(2.9, se3.make_pose(R_tilt, H_CD[:3, 3] - [0.0, 0.0, 1.5e-3]))  # it went on down: not the bottom
     assert check.sank and not check.passed and np.isclose(check.deepest, 1.5e-3)
+    # wedged: the last press leaves it tilted by the skill's rotation tolerance or more (the turn about a round
+    # part's axis is no tilt)
+    H_CT = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))
+    for axisymmetric, R_end, wedged in ((True, R_tilt, False),
+                                        (True, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0185]]))[0], True),
+                                        (True, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0]]))[0], False),
+                                        (False, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0]]))[0], True)):
+        check = _LateralCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3,
+                              tilt_limit=np.deg2rad(1.0), H_CT=H_CT, axisymmetric=axisymmetric)
+        check.observe(2.7, se3.make_pose(R_end, H_CD[:3, 3] - [0.0, 0.0, 0.4e-3]))
+        assert not check.sank and check.tilted == wedged and check.passed == (not wedged)
     with pytest.raises(ConfigError, match="verify_sink"):
         InsertConfig(verify_sink=0.0)
     with pytest.raises(ConfigError, match="stall_check_within"):
@@ -271,6 +282,8 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
         InsertConfig(free_force=float("nan"))
     with pytest.raises(ConfigError, match="guide_force"):
         InsertConfig(guide_force=-1.0)
+    with pytest.raises(ConfigError, match="max_linear_velocity"):
+        InsertConfig(max_linear_velocity=0.0)
 
 
 def _kernel_signatures() -> dict:

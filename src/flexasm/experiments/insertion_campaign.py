@@ -97,9 +97,17 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # The check by feel holds each push 0.3 s instead of 0.5 s (1.2 s less a run): the peg beside the hole
         # still follows the pushes by 3.1 mm, against 0.9 mm in the hole and the check's 2 mm (MuJoCo,
         # `tests/test_insert_skill.py`). Measured (session 22, realtime): 25/25 (16.3 s, median 11.7 s).
+        # The local step presses the peg on the face with 20 N instead of 10 N (`InsertConfig.guide_force`): the
+        # moment of the support on the face, which tells where the hole is, grows with the force pressing on it
+        # (0.4 Nm at 10 N on the rim of the 79 mm peg, against sigma_tau = 1 Nm). Measured (session 23,
+        # realtime): 25/25 (14.3 s, median 10.2 s, 4 retries in all) and 24/25 (14.3 s, median 13.1 s, 3 retries;
+        # (-20, -20) wedged 2 mm above the floor at 1.02 deg and reported a success, which the check by feel now
+        # refuses) against session 22's 25/25 and 24/25 (16.3 and 20.8 s, 6 and 13 retries); at 30 N 25/25 (17.3
+        # s, 8 retries).
         if strategy == "locally-guided":
             ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0),
-                                              frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0)), "verify_s": 0.3}
+                                              frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0)), "verify_s": 0.3,
+                   "guide_force": 20.0}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole (session 21 measured
         # that an upright peg's contact carries no moment, see above; the rocked peg's does). The contact force at

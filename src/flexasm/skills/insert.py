@@ -101,6 +101,9 @@ class InsertConfig:
     filter_rate_hz: float | None = None
     stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # Pub. 4 Table 1
     oscillation: Oscillation = field(default_factory=Oscillation)  # Pub. 4 Table 1 (Pub. 5: round peg)
+    # m/s: the controller moves the set-point towards each command at no more than this (Pub. 4 Table 1
+    # "cartesian velocity 20 mm/s"; Publication 5 gives none).
+    max_linear_velocity: float = 0.02
     d_T_max: float = 5e-3  # m, Pub. 4 Table 1
     d_R_max: float = np.deg2rad(5.0)  # rad, Pub. 4 Table 1
     # Alg. 7: Publication 5 tuned r_m and f by hand and gives no values. r_m bounds the step of one
@@ -190,7 +193,9 @@ class InsertConfig:
     # not at the bottom (measured: the profile, locally guided, hung 5.6 mm above the fixture's floor, where
     # the estimate put the floor: the walls' friction while it slid in, which the frictionless contact model
     # can only explain by a floor, had dragged the estimate up, and the locally guided step aims at the
-    # estimated goal itself, so nothing pressed deeper). Then the particles are spread again and it goes on.
+    # estimated goal itself, so nothing pressed deeper). Nor may it end the press tilted by
+    # goal_rotation_tolerance or more (wedged, `_LateralCheck.tilt_limit`). Then the particles are spread
+    # again and it goes on.
     verify_sink: float = 1.0e-3  # m
     # A stall at the last path point (retry_after_s without progress) within this estimated distance of the
     # goal is checked by feel too, before it counts as a failure.
@@ -218,8 +223,8 @@ class InsertConfig:
             raise ConfigError("progress", self.progress, "must be 'path' or 'goal'")
         if self.strategy not in STRATEGIES:
             raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
-        for name in ("command_rate_hz", "goal_tolerance", "no_progress_s", "timeout_s", "progress_m",
-                     "goal_rotation_tolerance", "goal_max_spread"):
+        for name in ("command_rate_hz", "max_linear_velocity", "goal_tolerance", "no_progress_s", "timeout_s",
+                     "progress_m", "goal_rotation_tolerance", "goal_max_spread"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a finite number > 0")
@@ -286,6 +291,14 @@ class _LateralCheck:
     lo: np.ndarray = field(default_factory=lambda: np.zeros(2))  # m, measured x, y range, relative to H_CD0
     hi: np.ndarray = field(default_factory=lambda: np.zeros(2))
     deepest: float = 0.0  # m, how far below H_CD0 the last press took the part
+    # rad: a part that ends the last press tilted this much from the goal's orientation is wedged, not at the
+    # goal (the skill's own goal_rotation_tolerance); measured (session 23, round peg, 20 N guide force): a
+    # peg wedged 2 mm above the floor at 1.02 deg, the clearance over the depth, passed the sink rule (0.63 mm
+    # deeper when pressed) and the skill reported a success. inf: not checked.
+    tilt_limit: float = np.inf
+    H_CT: np.ndarray | None = None  # the goal pose of D in C, for the tilt
+    axisymmetric: bool = False  # a round held part: its turn about the axis is no error
+    tilt: float = 0.0  # rad, the rotation error of the last pressed pose observed
 
     # Phase k < 4 pushes along PUSHES[k] (C's +x, -x, +y, -y) at the measured depth; 4: back; 5: pressed again,
     # at the measured pose (orientation, x, y) so that neither a side load nor a moment holds a jammed part.
@@ -313,6 +326,10 @@ class _LateralCheck:
             self.lo, self.hi = np.minimum(self.lo, d), np.maximum(self.hi, d)
         elif k >= 5:
             self.deepest = max(self.deepest, float(self.H_CD0[2, 3] - H_CD[2, 3]))
+            if self.H_CT is not None:
+                R_TD = self.H_CT[:3, :3].T @ H_CD[:3, :3]
+                self.tilt = (tilt_and_turn(R_TD)[0] if self.axisymmetric
+                             else float(se3.rotation_distance(R_TD, np.eye(3))))
 
     @property
     def moved(self) -> float:
@@ -328,8 +345,13 @@ class _LateralCheck:
         return self.deepest > self.sink
 
     @property
+    def tilted(self) -> bool:
+        """The part ended the last press tilted beyond `tilt_limit`: wedged in the hole."""
+        return self.tilt >= self.tilt_limit
+
+    @property
     def passed(self) -> bool:
-        return self.moved < self.step and not self.sank
+        return self.moved < self.step and not self.sank and not self.tilted
 
 
 class InsertPart(Skill):
@@ -524,7 +546,8 @@ class InsertPart(Skill):
                     free = cfg.free_force is not None and self._contact_force(est, m) < cfg.free_force
                     target = exe.next_target(H_BC_hat, H_BD, est.H_BC_particles() if local is not None else None, m.t,
                                              approach=approaching, free=free)
-                robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
+                robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation,
+                                               max_linear_velocity=cfg.max_linear_velocity))
                 n_cmd += 1
                 next_cmd += period
                 tr.cmd_t.append(m.t)
@@ -562,7 +585,7 @@ class InsertPart(Skill):
                 check.observe(m.t, se3.inv(H_BC_hat if exe.stall_relative else check.H_BC0) @ H_BD)
                 if check.done(m.t):
                     passed_check = check.passed
-                    if check.sank:  # in the hole but not at the bottom: the estimate's depth is wrong
+                    if check.sank or check.tilted:  # in the hole but not at the bottom, or wedged
                         n_jams += 1
                         est.respread(cfg.retry_keep, rng)
                         best, t_best, stall_checked = np.inf, m.t, False
@@ -593,7 +616,9 @@ class InsertPart(Skill):
                     stall_checked = True
                 H_CB_hat = se3.inv(H_BC_hat)
                 check = _LateralCheck(m.t, H_CB_hat @ H_BD, H_CB_hat @ (tr.cmd_H_BD[-1] if tr.cmd_H_BD else H_BD),
-                                      cfg.verify_lateral, cfg.verify_s, H_BC_hat, cfg.verify_sink, cfg.overshoot)
+                                      cfg.verify_lateral, cfg.verify_s, H_BC_hat, cfg.verify_sink, cfg.overshoot,
+                                      tilt_limit=cfg.goal_rotation_tolerance, H_CT=self.H_CT,
+                                      axisymmetric=self.axisymmetric)
                 next_cmd = m.t
             elif rejected >= cfg.collapse_steps:
                 outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
