@@ -305,6 +305,7 @@ def run_case(c: Case) -> dict:
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
             "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0),
+            "wedged_found": run.details.get("wedged_found", 0),
             "stall_checks": run.details.get("stall_checks", 0),
             "recording": c.record if c.record and not run.success else None}
 

@@ -328,8 +328,8 @@ class _LateralCheck:
             self.deepest = max(self.deepest, float(self.H_CD0[2, 3] - H_CD[2, 3]))
             if self.H_CT is not None:
                 R_TD = self.H_CT[:3, :3].T @ H_CD[:3, :3]
-                self.tilt = (tilt_and_turn(R_TD)[0] if self.axisymmetric
-                             else float(se3.rotation_distance(R_TD, np.eye(3))))
+                self.tilt = float(tilt_and_turn(R_TD)[0] if self.axisymmetric
+                                  else se3.rotation_distance(R_TD, np.eye(3)))
 
     @property
     def moved(self) -> float:
@@ -347,7 +347,7 @@ class _LateralCheck:
     @property
     def tilted(self) -> bool:
         """The part ended the last press tilted beyond `tilt_limit`: wedged in the hole."""
-        return self.tilt >= self.tilt_limit
+        return bool(self.tilt >= self.tilt_limit)
 
     @property
     def passed(self) -> bool:
@@ -496,7 +496,7 @@ class InsertPart(Skill):
         outcome, reason = None, ""
         retries_left, retreat_until, retreat_targets, n_retries = cfg.retries, None, [], 0
         use_camera = self.camera is not None and cfg.init_from_camera
-        check, n_failed_checks, n_jams = None, 0, 0
+        check, n_failed_checks, n_jams, n_wedged = None, 0, 0, 0
         n_stall_checks, stall_checked = 0, False  # stall_checked: this stall was checked by feel already
         approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
         while outcome is None:
@@ -587,6 +587,7 @@ class InsertPart(Skill):
                     passed_check = check.passed
                     if check.sank or check.tilted:  # in the hole but not at the bottom, or wedged
                         n_jams += 1
+                        n_wedged += int(check.tilted and not check.sank)
                         est.respread(cfg.retry_keep, rng)
                         best, t_best, stall_checked = np.inf, m.t, False
                     elif passed_check:
@@ -675,6 +676,7 @@ class InsertPart(Skill):
             "retries": n_retries,
             "failed_checks": n_failed_checks,
             "jams_found": n_jams,
+            "wedged_found": n_wedged,  # of jams_found, those that ended the check tilted (and did not sink)
             "stall_checks": n_stall_checks,
             "excluded_xy_mm": [] if est.exclusions is None else [(1e3 * c).round(3).tolist() for c in est.exclusions.centres],
         }
