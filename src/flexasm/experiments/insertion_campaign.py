@@ -100,10 +100,13 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # The local step presses the peg on the face with 20 N instead of 10 N (`InsertConfig.guide_force`): the
         # moment of the support on the face, which tells where the hole is, grows with the force pressing on it
         # (0.4 Nm at 10 N on the rim of the 79 mm peg, against sigma_tau = 1 Nm). Measured (session 23,
-        # realtime): 25/25 (14.3 s, median 10.2 s, 4 retries in all) and 24/25 (14.3 s, median 13.1 s, 3 retries;
+        # realtime): 25/25 (14.3 s, median 10.2 s, 4 retries in all), 24/25 (14.3 s, median 13.1 s, 3 retries;
         # (-20, -20) wedged 2 mm above the floor at 1.02 deg and reported a success, which the check by feel now
-        # refuses) against session 22's 25/25 and 24/25 (16.3 and 20.8 s, 6 and 13 retries); at 30 N 25/25 (17.3
-        # s, 8 retries).
+        # refuses), then with that rule (the CLI) 25/25 (15.4 s, 3 retries) and 25/25 (15.1 s, 3 retries): 99/100,
+        # 14.8 s pooled, against session 22's 25/25 and 24/25 (16.3 and 20.8 s, 6 and 13 retries) at 10 N. At
+        # 30 N 25/25 (17.3 s, 8 retries); at 20 N with max_linear_velocity 40 mm/s 25/25 (14.8 s, 9 retries, peak
+        # contact forces median 270 N); with verify_s 0.2 s 24/25 (17.3 s; a peg 1.35 mm from the goal at
+        # 0.75 deg passed the check).
         if strategy == "locally-guided":
             ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0),
                                               frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0)), "verify_s": 0.3,
