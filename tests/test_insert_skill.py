@@ -116,6 +116,24 @@ def test_scenario_file_builds_what_it_says(tmp_path):
     assert sc.config.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
 
 
+def test_the_round_locally_guided_example_file_is_the_grid_s_setting():
+    """docs/examples/round-peg-locally-guided.yaml runs what `experiment locally-guided --case round` runs."""
+    from dataclasses import replace
+
+    from flexasm.experiments.insertion_campaign import locally_guided_cases
+
+    sc = load_scenario(str(Path(__file__).parents[1] / "docs" / "examples" / "round-peg-locally-guided.yaml"))
+    (case, *_) = locally_guided_cases(which=("round",))
+    base = InsertConfig(strategy=case.strategy)
+    assert sc.config == replace(base, estimator=replace(base.estimator, **case.estimator), **case.overrides)
+    kind, position, rotation = case.uncertainty
+    assert sc.uncertainty == Uncertainty(kind, position, rotation)
+    inst, ref = sc.scenario.build(), get_scenario(case.scenario).build()  # Publication 5's pair, as built in
+    assert np.allclose(inst.H_BCbar, ref.H_BCbar) and np.allclose(inst.H_CT, ref.H_CT)
+    assert np.allclose(inst.workcell.held.mesh.vertices, ref.workcell.held.mesh.vertices)
+    assert sc.offset_mm_deg[:3] == (10.0, -10.0, 0.0)
+
+
 def test_insert_cli_refuses_bad_input_in_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("base: round-peg\nstrategy: wiggle\n")
