@@ -189,6 +189,15 @@ def test_campaign_records_a_refused_case_and_goes_on():
     assert "more than strategy 'tilt-and-align' handles" in row["reason"]
 
 
+def test_a_recording_folder_is_one_path_component_whatever_the_case_is_called():
+    from flexasm.experiments.insertion_campaign import recording_name
+
+    assert recording_name(7, "round-in-square 2 mm/s") == "007-round-in-square-2-mm-s"  # was a folder "s" in "... 2 mm"
+    assert recording_name(1, "round") == "001-round"
+    assert recording_name(12, "modality touch, static") == "012-modality-touch-static"
+    assert recording_name(0, "//") == "000-run"
+
+
 @pytest.mark.slow
 def test_a_campaign_keeps_the_recordings_of_its_failed_runs_only(tmp_path):
     """--record-failures: a run that fails leaves a recording that loads, with its measurements and ground

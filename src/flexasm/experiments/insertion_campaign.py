@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -319,6 +320,11 @@ def _init_worker(threads: int) -> None:
     numba.set_num_threads(max(1, threads))
 
 
+def recording_name(i: int, case: str) -> str:
+    """One folder name for run i of a case: a case name such as "round-peg 2 mm/s" holds a path separator."""
+    return f"{i:03d}-" + (re.sub(r"[^A-Za-z0-9._-]+", "-", case).strip("-") or "run")
+
+
 def run_campaign(cases: list[Case], out: Path, workers: int | None = None, ray_address: str | None = None,
                  progress: Callable[[int, int], None] | None = None, record_failures: bool = False) -> list[dict]:
     """Run every case; each finished run is appended to out/runs.jsonl at once (an interrupted campaign keeps it).
@@ -330,7 +336,7 @@ def run_campaign(cases: list[Case], out: Path, workers: int | None = None, ray_a
     if record_failures:
         rec = out / "recordings"
         shutil.rmtree(rec, ignore_errors=True)  # a previous campaign's failures are not this one's
-        cases = [replace(c, record=str(rec / f"{i:03d}-{c.case}")) for i, c in enumerate(cases)]
+        cases = [replace(c, record=str(rec / recording_name(i, c.case))) for i, c in enumerate(cases)]
     partial = out / "runs.jsonl"
     partial.unlink(missing_ok=True)
     rows: list[dict] = []
