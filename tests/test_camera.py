@@ -257,7 +257,8 @@ def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
 
 def test_estimator_builds_the_silhouette_from_the_parts_and_the_stop_rate():
     """`miss_rule: silhouette` takes the opening's radius from the hole's voxel map (39.55 mm nominal, within
-    the 1 mm voxel) and the held part's hull from its point shell; `stop_rate` reaches the propagation."""
+    the 1 mm voxel) and the held part's hull from its point shell; `stop_rate`, `start_rate` and `max_speed`
+    reach the propagation."""
     from dataclasses import replace
 
     from flexasm.estimation.camera import VisualLikelihood
@@ -271,7 +272,8 @@ def test_estimator_builds_the_silhouette_from_the_parts_and_the_stop_rate():
     H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
     cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
     cfg = EstimatorConfig(n=50, state="constant-velocity", init_half_width=(5e-3, 0, 5e-3, 0, 2e-3, 0),
-                          init_offset=(0,) * 6, p_miss=0.1, miss_rule="silhouette", stop_rate=0.2)
+                          init_offset=(0,) * 6, p_miss=0.1, miss_rule="silhouette", stop_rate=0.2,
+                          start_rate=0.5, max_speed=0.015)
     contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
                                                      init_offset=(0, 0, 0)))
     est = Estimator.create(robot, se3.make_pose(np.eye(3), np.zeros(3)), H_BCbar, contact, cfg,
@@ -283,4 +285,4 @@ def test_estimator_builds_the_silhouette_from_the_parts_and_the_stop_rate():
     assert np.max(np.linalg.norm(hull[:, :2], axis=1)) == pytest.approx(0.0789 / 2, abs=1e-3)
     stages = est.filter.propagation.stages if isinstance(est.filter.propagation, Chain) else ()
     cv = [s for s in stages if isinstance(s, ConstantVelocity)]
-    assert cv and cv[0].stop_rate == 0.2
+    assert cv and cv[0].stop_rate == 0.2 and (cv[0].start_rate, cv[0].max_speed) == (0.5, 0.015)

@@ -1,5 +1,7 @@
 """The particle filter against an exact Kalman filter (filterpy) on a linear-Gaussian model."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
@@ -8,7 +10,7 @@ from flexasm.errors import ConfigError
 from flexasm.estimation.filter import ParticleFilter, normalise, systematic_resample
 from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import PureDiffusion
-from flexasm.robot.interface import Measurement
+from flexasm.robot.interface import CameraDetection, Measurement
 
 H = np.array([[1.0, 0.0], [0.0, 2.0]])  # observation matrix
 R = np.diag([0.6, 0.8]) ** 2  # observation noise
@@ -172,6 +174,34 @@ def test_constant_velocity_stops_are_a_poisson_process():
     assert np.all(X[:, [1, 5]] == 0.0) and np.all(X[:, 3] >= 0.0)
     with pytest.raises(ConfigError, match="stop_rate"):
         ConstantVelocity(np.zeros(6), stop_rate=-1.0)
+
+
+def test_constant_velocity_starts_draw_the_speed_prior_on_the_axes_that_walk():
+    """Oracle: with starts at rate lambda from rest and no noise, in steps that bring a camera detection, a
+    share 1 - exp(-lambda t) has started after t seconds, its velocities uniform in +-max_speed (variance max_speed^2 / 3) on x and y, never on z (its
+    velocity sigma is 0: the hole stays on the table)."""
+    from flexasm.estimation.propagation import ConstantVelocity
+
+    lam, v_max, rate, t_end, n = 0.4, 0.015, 33.0, 2.0, 20_000
+    cv = ConstantVelocity(np.array([0.0, 1e-12, 0.0, 1e-12, 0.0, 0.0]), dt_default=0.0, start_rate=lam,
+                          max_speed=v_max)
+    X = np.zeros((n, 6))
+    rng = np.random.default_rng(5)
+    seen = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7), detections=(CameraDetection(0.0, 1.0, 2.0),))
+    for k in range(int(round(t_end * rate)) + 1):
+        X = cv.propagate(X, replace(seen, t=k / rate), rng)
+    # Without a detection nothing would weigh a start: none is drawn.
+    X0 = cv.propagate(np.zeros((n, 6)), Measurement(t=t_end + 1.0, q=np.zeros(7), dq=np.zeros(7),
+                                                   tau_ext=np.zeros(7)), rng)
+    assert np.all(np.abs(X0[:, 1::2]) < 1e-9)
+    started = np.abs(X[:, 3]) > 1e-9
+    assert np.mean(started) == pytest.approx(1 - np.exp(-lam * t_end), abs=0.01)
+    assert np.all(np.abs(X[:, [1, 3]]) <= v_max) and np.all(X[:, 5] == 0.0) and np.all(X[:, 4] == 0.0)
+    assert np.var(X[started, 3]) == pytest.approx(v_max**2 / 3, rel=0.05)
+    with pytest.raises(ConfigError, match="start_rate"):
+        ConstantVelocity(np.zeros(6), start_rate=0.5, max_speed=0.01)  # no axis walks: nowhere to start along
+    with pytest.raises(ConfigError, match="max_speed"):
+        ConstantVelocity(np.ones(6), start_rate=0.5, max_speed=-1.0)
 
 
 def test_an_update_no_particle_explains_is_rejected_and_counted():

@@ -69,6 +69,10 @@ class EstimatorConfig:
     sigma_v_period: float | None = None
     # 1/s: rate at which a moving part may stop (`ConstantVelocity.stop_rate`); 0: the paper's constant velocity.
     stop_rate: float = 0.0
+    # 1/s and m/s: rate at which a particle's velocity is drawn anew within +-max_speed in x and y (a part may
+    # start moving or change speed, `ConstantVelocity.start_rate`); 0: none (the paper).
+    start_rate: float = 0.0
+    max_speed: float = 0.0
     tactile: bool = True  # False: the visual likelihood alone (Publication 4 Fig. 16's "vision only")
     travel: float = 0.15  # m, how far a moving part may go from its prior in x and y (its support there)
     sigma_px: float = 10.0  # px, Sigma_v of the visual likelihood (Pub. 4 Table 1)
@@ -155,6 +159,12 @@ class EstimatorConfig:
             raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
         if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
             raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
+        if not (np.isfinite(self.start_rate) and self.start_rate >= 0):
+            raise ConfigError("start_rate", self.start_rate, "must be a finite rate >= 0 in 1/s")
+        if not (np.isfinite(self.max_speed) and self.max_speed >= 0):
+            raise ConfigError("max_speed", self.max_speed, "must be a finite speed >= 0 in m/s")
+        if self.start_rate > 0 and not (self.max_speed > 0 and self.sigma_v > 0):
+            raise ConfigError("start_rate", self.start_rate, "needs max_speed > 0 and sigma_v > 0")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
         if self.memory_keyframes is not None and not (isinstance(self.memory_keyframes, int)
@@ -302,7 +312,8 @@ class Estimator:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
-                                           period=cfg.sigma_v_period, stop_rate=cfg.stop_rate), prop))
+                                           period=cfg.sigma_v_period, stop_rate=cfg.stop_rate,
+                                           start_rate=cfg.start_rate, max_speed=cfg.max_speed), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s,
                                 cfg.support_fit)

@@ -120,12 +120,25 @@ class ConstantVelocity:
     last speed (measured: 10 mm/s for 10 s, then standing; the estimate overshot by 20-60 mm), whereas
     with stops the cloud spreads between "still moving" and "stopped since" until touch or a detection
     tells them apart. 0: the paper's model.
+
+    `start_rate` (1/s, not in Publication 4) with `max_speed` (m/s): the counterpart, a part may start
+    moving or change its speed. Each particle's velocity on the axes that walk (those with a velocity sigma
+    > 0) is drawn uniformly within +-max_speed with probability 1 - exp(-start_rate T) per step, in steps
+    whose measurement brings a camera detection only: a start is a hypothesis that the same step's image
+    weighs. Without an image nothing tells a started particle from the others, and starts would only blur
+    the estimate of a hidden part (measured, starts in every step at 0.5/s: the estimate's speed fell from
+    9.3 to 1.7 mm/s within 3 s of the arm hiding the hole, which went on at 10 mm/s). The random walk alone
+    cannot follow a part that starts at 10 mm/s: from rest it reaches sqrt(steps) x sigma (measured: the
+    carried hole's estimate at 3-5 mm/s after 5 s of detections, the hole 50-74 mm ahead of it once the arm
+    hid it). 0: no starts.
     """
 
     sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
     dt_default: float = 1.0 / 33.0  # s, used for the first step
     period: float | None = None  # s
     stop_rate: float = 0.0  # 1/s
+    start_rate: float = 0.0  # 1/s
+    max_speed: float = 0.0  # m/s, on each axis that walks
 
     def __post_init__(self):
         self.sigma = _sigma(self.sigma, 6, "sigma_x")
@@ -133,6 +146,13 @@ class ConstantVelocity:
             raise ConfigError("period", self.period, "must be null or a finite time > 0 in s")
         if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
             raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
+        if not (np.isfinite(self.start_rate) and self.start_rate >= 0):
+            raise ConfigError("start_rate", self.start_rate, "must be a finite rate >= 0 in 1/s")
+        if not (np.isfinite(self.max_speed) and self.max_speed >= 0):
+            raise ConfigError("max_speed", self.max_speed, "must be a finite speed >= 0 in m/s")
+        if self.start_rate > 0 and not (self.max_speed > 0 and np.any(self.sigma[1::2] > 0)):
+            raise ConfigError("start_rate", self.start_rate, "needs max_speed > 0 and a velocity sigma > 0 on an "
+                              "axis to start along")
         self._t_prev: float | None = None
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
@@ -148,6 +168,10 @@ class ConstantVelocity:
         if self.stop_rate > 0:
             stopped = rng.random(len(X)) < -np.expm1(-self.stop_rate * dt)
             out[np.ix_(stopped, [1, 3, 5])] = 0.0
+        if self.start_rate > 0 and measurement.detections:
+            started = np.flatnonzero(rng.random(len(X)) < -np.expm1(-self.start_rate * dt))
+            axes = [1 + 2 * k for k in range(3) if self.sigma[1 + 2 * k] > 0]
+            out[np.ix_(started, axes)] = rng.uniform(-self.max_speed, self.max_speed, (len(started), len(axes)))
         return out
 
 

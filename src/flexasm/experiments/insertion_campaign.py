@@ -208,9 +208,20 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, rendered camera,
 # the four sets of offsets of the stops above): 10 mm/s 8/9 and 7/9 against the stops' 6/9 and 9/9, 2 mm/s
 # 8/9 and 8/9 against 6/9 and 7/9 (31/36 against 28/36). With the camera's fallback (no OSMesa) 9/9 on each.
+# Starts (`ConstantVelocity.start_rate` 0.5/s within +-15 mm/s, in steps with a detection only; session 24):
+# the random walk of sigma_v left the estimate of the hole carried at 10 mm/s at 3-5 mm/s after 5 s of
+# detections, and once the arm hid it the hole ran 50-74 mm ahead of the estimate (traced, square peg).
+# With starts the estimate's speed is 9-10 mm/s within 1 s of the hole starting. Session 17's starts in
+# every step (above) spread the hidden hole's cloud, and so did starts at 0.5/s in every step today (the
+# speed 9.3 -> 1.7 mm/s within 3 s of hiding): hence only in steps with a detection. Measured (realtime,
+# 2 workers, rendered camera, one row each): square peg at 10 mm/s 9/10 against 5/10 without them (session
+# 23), round-in-square at 2 mm/s 9/10 against 8/10 and 8/10 (session 23), at 10 mm/s 9/10. The three
+# failures: `estimator_collapsed`, the estimate 113-165 mm off (the arm chasing a cloud that left while the
+# peg hid the hole: the detector loses the opening once the peg's image covers its far rim, the peg ~50 mm
+# from it; rendered and looked at, session 24).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
-                  "contact_application": "pressure", "sigma_tau": 1.0}
+                  "start_rate": 0.5, "max_speed": 0.015, "contact_application": "pressure", "sigma_tau": 1.0}
 # The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
 # choice for a hand-eye calibrated camera 1.5 m away: the calibrated model's ray through the hole's image
 # misses it by 3.7 mm in the table plane (2.8, -2.3 mm), 6 px. Publication 4's camera was a real one, and
