@@ -239,6 +239,42 @@ def test_a_stalled_insertion_is_retried_elsewhere():
     assert lift > 0.6 * cfg.retreat  # the part was lifted off the ridges (measured, not commanded)
 
 
+def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
+    """The camera sees the hole 25 mm from where the program allows it to be (+-10 mm, 2 mm of travel), so
+    the particles put on its ray explain nothing (zero prior outside the support) and the estimate
+    collapses. With a camera recovery the skill lifts the part and goes back to the start pose at the
+    nominal hole, starts over from the camera's ray, collapses again (the hole is still where the program
+    says it cannot be) and then reports the collapse: a typed failure after one recovery, not a hang."""
+    from dataclasses import replace
+
+    from flexasm.experiments.insertion_campaign import PUB4_ESTIMATOR, PUB4_SKILL, moving_hole_camera
+
+    base = InsertConfig(strategy="tilt-and-align")
+    est = replace(base.estimator, **{**PUB4_ESTIMATOR, "travel": 2e-3, "n": 100})
+    phases = []
+    runs = {}
+    for k in (0, 1):
+        cfg = replace(base, estimator=est, **{**PUB4_SKILL, "camera_recoveries": k, "timeout_s": 30.0})
+        runs[k] = run_insertion("round-peg", (0.0, 25.0, 0.0), cfg, Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
+                                timing=TimingMode.LOCKSTEP, camera=replace(moving_hole_camera(), render=False),
+                                progress=lambda d, k=k: phases.append((k, d["t"], d["phase"])))
+    for k, (run, _, _) in runs.items():
+        assert run.outcome == SkillOutcome.ESTIMATOR_COLLAPSED.value, run.reason
+        assert run.details["camera_recoveries"] == k
+    run, skill, truth = runs[1]
+    assert any(k == 1 and p.startswith("going back") for k, _, p in phases)
+    assert not any(p.startswith("going back") for k, _, p in phases if k == 0)
+    assert run.execution_time_s > runs[0][0].execution_time_s + cfg.retreat_s
+    # The part D's pose in the simulation (the oracle): lifted during the recovery, back at the start pose at
+    # the end (before the recovery the arm waits for Publication 4's 25 steps and stays there).
+    z = np.array([H_BD[2, 3] for _, _, H_BD, _ in truth])
+    assert z.max() - z[0] > 0.6 * cfg.retreat
+    # (the path starts 144 mm away; 0.3 s at 20 mm/s to the second collapse)
+    assert np.linalg.norm(truth[-1][2][:3, 3] - skill.start_pose()[:3, 3]) < 10e-3
+    with pytest.raises(ConfigError, match="camera_recoveries"):
+        InsertConfig(camera_recoveries=-1)
+
+
 def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows():
     from flexasm.geometry import se3
     from flexasm.skills.insert import _LateralCheck

@@ -214,11 +214,15 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # With starts the estimate's speed is 9-10 mm/s within 1 s of the hole starting. Session 17's starts in
 # every step (above) spread the hidden hole's cloud, and so did starts at 0.5/s in every step today (the
 # speed 9.3 -> 1.7 mm/s within 3 s of hiding): hence only in steps with a detection. Measured (realtime,
-# 2 workers, rendered camera, one row each): square peg at 10 mm/s 9/10 against 5/10 without them (session
-# 23), round-in-square at 2 mm/s 9/10 against 8/10 and 8/10 (session 23), at 10 mm/s 9/10. The three
-# failures: `estimator_collapsed`, the estimate 113-165 mm off (the arm chasing a cloud that left while the
-# peg hid the hole: the detector loses the opening once the peg's image covers its far rim, the peg ~50 mm
-# from it; rendered and looked at, session 24).
+# 2 workers, rendered camera): square peg at 10 mm/s 9/10 and 7/10 (a second campaign, with the recovery
+# below) against 5/10 without them (session 23); round-in-square at 2 mm/s 9/10 and 6/10 against 8/10 and
+# 8/10 (session 23), at 10 mm/s 9/10 and 10/10. The same row differs by 3/10 between campaigns (realtime:
+# which runs share the cores). The failures: `estimator_collapsed` with the estimate 113-165 mm off (the arm
+# chasing a cloud that left while the peg hid the hole: the detector loses the opening once the peg's image
+# covers its far rim, the peg ~50 mm from it; rendered and looked at), `no_progress` 58-62 mm from the goal,
+# and force stops: round-in-square's four at 2 mm/s all came at the same pose, D 15 mm from the hole's
+# centre, 4.8 mm above it, tilted 10 deg, the recorded contact force 40-55 N until D jumped 4.8 mm up within
+# one 30 ms sample (2.4-2.8 kN peaks): a contact event of the simulation at that pose, not traced further.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
                   "start_rate": 0.5, "max_speed": 0.015, "contact_application": "pressure", "sigma_tau": 1.0}
@@ -230,7 +234,13 @@ PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1
 PUB4_CAMERA_ERROR = ((1.0, -1.0, 2.0), (0.05, 0.05, 0.0))
 # No retries: lifting the peg out of a carried hole stopped the arm at the 200 N force limit (measured:
 # 3 of 9 `--quick` runs, with estimates 0.3-1.1 mm off).
-PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0}
+# One camera recovery (`InsertConfig.camera_recoveries`, session 24): a collapsed estimate sends the peg back
+# to the start pose, where the camera sees the hole, instead of ending the run. Measured (realtime, 2 workers,
+# rendered camera, with the starts above): round-in-square at 10 mm/s 10/10, three runs recovered (56.7-77.3 s),
+# one of them the seed that had collapsed in the row before (9/10 without recoveries); it did not fire in
+# the same campaign's square 10 mm/s (7/10) and round-in-square 2 mm/s (6/10) rows.
+PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s": 90.0, "retries": 0,
+              "camera_recoveries": 1}
 
 
 def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))):
@@ -319,7 +329,8 @@ def run_case(c: Case) -> dict:
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
-            "retries": run.details.get("retries", 0), "jams_found": run.details.get("jams_found", 0),
+            "retries": run.details.get("retries", 0), "camera_recoveries": run.details.get("camera_recoveries", 0),
+            "jams_found": run.details.get("jams_found", 0),
             "wedged_found": run.details.get("wedged_found", 0),
             "stall_checks": run.details.get("stall_checks", 0),
             "recording": c.record if c.record and not run.success else None}

@@ -164,6 +164,14 @@ class InsertConfig:
     # was lifted to retry (measured twice, realtime, +16 s each). A one-point path (locally guided): the same.
     progress: str = "path"
     collapse_steps: int = 10  # consecutive updates no particle could explain
+    # With a camera (not in the papers): an estimator collapse sends the part back to where the camera sees
+    # the hole (lifted `retreat` up and to the start's height, then to the start pose at the nominal hole,
+    # `start_offset`) and starts over
+    # from the ray of the next detection, at most camera_recoveries times; 0: a collapse ends the run. Not
+    # a retry: the collapsed cloud says nothing about where the hole is, and the part is not in it (measured,
+    # Publication 4's moving hole: every collapse with the arm chasing a cloud 113-165 mm off the hole, which
+    # the arm hid from the camera).
+    camera_recoveries: int = 0
     # Recovery (not in the papers): a stall is evidence against the estimate. After retry_after_s without
     # progress the hole positions within retry_exclusion (across the hole axis) of the estimate the part
     # failed at are excluded for good (`ExcludedRegions`; a static part only), the part is lifted `retreat`
@@ -250,6 +258,8 @@ class InsertConfig:
                 raise ConfigError(name, v, "must be a finite number > 0")
         if not (isinstance(self.retries, int) and self.retries >= 0):
             raise ConfigError("retries", self.retries, "must be an integer >= 0")
+        if not (isinstance(self.camera_recoveries, int) and self.camera_recoveries >= 0):
+            raise ConfigError("camera_recoveries", self.camera_recoveries, "must be an integer >= 0")
         if not 0.0 <= self.retry_keep <= 1.0:
             raise ConfigError("retry_keep", self.retry_keep, "must be in [0, 1]")
         if self.collapse_steps < 1:
@@ -496,6 +506,7 @@ class InsertPart(Skill):
         outcome, reason = None, ""
         retries_left, retreat_until, retreat_targets, n_retries = cfg.retries, None, [], 0
         use_camera = self.camera is not None and cfg.init_from_camera
+        recoveries_left, n_recoveries, recovering = cfg.camera_recoveries if use_camera else 0, 0, False
         check, n_failed_checks, n_jams, n_wedged = None, 0, 0, 0
         n_stall_checks, stall_checked = 0, False  # stall_checked: this stall was checked by feel already
         approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
@@ -511,6 +522,7 @@ class InsertPart(Skill):
                     m = self._init_from_camera(robot, est, m, rng)
                 if not (use_camera and m.detections):
                     est.respread(cfg.retry_keep, rng)
+                rejected, recovering = 0, False
                 exe = AdaptivePathExecutor(self.path, cfg.d_T_max, cfg.d_R_max, local,
                                            stall_relative=exe.stall_relative, walk_blocked=cfg.walk_blocked,
                                            take_reached_final=cfg.take_reached_final)
@@ -567,7 +579,8 @@ class InsertPart(Skill):
                 X = est.filter.X
                 tr.histograms.append(np.stack([np.histogram(X[:, j], bins=tr.hist_edges[j])[0] for j in range(d)]))
             if progress is not None:
-                phase = ("lifting to retry" if retreat_until is not None else "checking the part is in the hole"
+                phase = ("going back to the camera's view" if recovering else "lifting to retry"
+                         if retreat_until is not None else "checking the part is in the hole"
                          if check is not None else f"path point {exe.l + 1}/{len(self.path)}")
                 progress({"t": m.t - t0, "phase": phase + (f" (retry {n_retries})" if n_retries else ""),
                           "goal_distance_mm": 1e3 * dist, "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
@@ -621,8 +634,24 @@ class InsertPart(Skill):
                                       tilt_limit=cfg.goal_rotation_tolerance, H_CT=self.H_CT,
                                       axisymmetric=self.axisymmetric)
                 next_cmd = m.t
-            elif rejected >= cfg.collapse_steps:
-                outcome, reason = SkillOutcome.ESTIMATOR_COLLAPSED, f"{rejected} measurements in a row no particle explains"
+            elif rejected >= cfg.collapse_steps and not recovering:  # (recovering: the camera's next ray decides)
+                if recoveries_left > 0 and mode is not SkillMode.OBSERVE:
+                    recoveries_left -= 1
+                    n_recoveries += 1
+                    recovering, check = True, None
+                    retreat_until = m.t + cfg.retreat_s
+                    # Straight up in B (the estimated axis is lost too) to at least the start pose's height, then
+                    # across: the part may have followed the cloud down beside the hole's part (measured: the
+                    # peg 112 mm off at the table's height; a straight line back to the start hit the part's
+                    # side, the torque limit stopped the arm).
+                    start = self.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(cfg.start_offset)) @ self.path.H_CD[0]
+                    lift = H_BD.copy()
+                    lift[2, 3] = max(H_BD[2, 3] + cfg.retreat, start[2, 3])
+                    retreat_targets = [lift, start]
+                    next_cmd = m.t
+                else:
+                    outcome, reason = (SkillOutcome.ESTIMATOR_COLLAPSED,
+                                       f"{rejected} measurements in a row no particle explains")
             elif m.t - t0 > cfg.timeout_s:
                 outcome = SkillOutcome.OBSERVED if mode is SkillMode.OBSERVE else SkillOutcome.TIMEOUT
                 reason = f"{cfg.timeout_s:.0f} s"
@@ -674,6 +703,7 @@ class InsertPart(Skill):
             "path_points": len(self.path),
             "path_points_stalled": exe.n_stalled,
             "retries": n_retries,
+            "camera_recoveries": n_recoveries,
             "failed_checks": n_failed_checks,
             "jams_found": n_jams,
             "wedged_found": n_wedged,  # of jams_found, those that ended the check tilted (and did not sink)
