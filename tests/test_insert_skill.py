@@ -200,8 +200,8 @@ def test_a_recording_folder_is_one_path_component_whatever_the_case_is_called():
 
 @pytest.mark.slow
 def test_a_campaign_keeps_the_recordings_of_its_failed_runs_only(tmp_path):
-    """--record-failures: a run that fails leaves a recording that loads, with its measurements and ground
-    truth; a run that succeeds leaves none."""
+    """--record-failures: a run that fails leaves a recording that loads, with its measurements, ground
+    truth and commands; a run that succeeds leaves none."""
     from dataclasses import replace
 
     from flexasm.experiments.insertion_campaign import locally_guided_cases, run_campaign
@@ -218,6 +218,10 @@ def test_a_campaign_keeps_the_recordings_of_its_failed_runs_only(tmp_path):
     assert Path(rows[1]["recording"]) == tmp_path / "recordings" / "001-round"
     assert rec.ground_truth is not None and len(rec.ground_truth["t"]) > 0
     assert 0.9 < rec.t[-1] - rec.t[0] < 3.0  # the second it ran (and the warm-up's measurement before it)
+    # ... and what the skill commanded (5 Hz), within the recorded time
+    assert rec.commands is not None and len(rec.commands) >= 3
+    # (stamped with the simulation's clock, one 1 ms physics step past the sample the skill answered)
+    assert all(rec.t[0] <= t <= rec.t[-1] + 2e-3 and np.allclose(c.H_BD[3], [0, 0, 0, 1]) for t, c in rec.commands)
     assert sorted(p.name for p in (tmp_path / "recordings").iterdir()) == ["001-round"]
 
 

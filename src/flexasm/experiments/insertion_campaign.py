@@ -208,24 +208,27 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 5 Nm it hardly counts (`tests/test_contact_force.py`). Measured (realtime, 3 runs per pair, rendered camera,
 # the four sets of offsets of the stops above): 10 mm/s 8/9 and 7/9 against the stops' 6/9 and 9/9, 2 mm/s
 # 8/9 and 8/9 against 6/9 and 7/9 (31/36 against 28/36). With the camera's fallback (no OSMesa) 9/9 on each.
-# Starts (`ConstantVelocity.start_rate` 0.5/s within +-15 mm/s, in steps with a detection only; session 24):
-# the random walk of sigma_v left the estimate of the hole carried at 10 mm/s at 3-5 mm/s after 5 s of
-# detections, and once the arm hid it the hole ran 50-74 mm ahead of the estimate (traced, square peg).
+# Starts (`ConstantVelocity.start_rate` 0.5/s within +-15 mm/s, in steps with a detection only; session 24),
+# for the fast conveyor only (`PUB4_FAST`, the 10 mm/s rows: a program told the part may move at up to
+# 15 mm/s): the random walk of sigma_v left the estimate of the hole carried at 10 mm/s at 3-5 mm/s after 5 s
+# of detections, and once the arm hid it the hole ran 50-74 mm ahead of the estimate (traced, square peg).
 # With starts the estimate's speed is 9-10 mm/s within 1 s of the hole starting. Session 17's starts in
 # every step (above) spread the hidden hole's cloud, and so did starts at 0.5/s in every step today (the
 # speed 9.3 -> 1.7 mm/s within 3 s of hiding): hence only in steps with a detection. Measured (realtime,
 # 2 workers, rendered camera): square peg at 10 mm/s 9/10 and 7/10 (a second campaign, with the recovery
-# below) against 5/10 without them (session 23); round-in-square at 2 mm/s 9/10 and 6/10 against 8/10 and
-# 8/10 (session 23), at 10 mm/s 9/10 and 10/10. The same row differs by 3/10 between campaigns (realtime:
-# which runs share the cores). The failures: `estimator_collapsed` with the estimate 113-165 mm off (the arm
-# chasing a cloud that left while the peg hid the hole: the detector loses the opening once the peg's image
+# below) against 5/10 without them (session 23); round-in-square at 10 mm/s 9/10 and 10/10. At 2 mm/s they
+# cost: square peg 7/10 (three collapses, estimates 30-43 mm off in two failures) against 10/10 without
+# them in the same session; round-in-square 9/10 and 6/10 against 8/10 and 8/10 (session 23). The same
+# row differs by 3/10 between campaigns (realtime: which runs share the cores). The failures:
+# `estimator_collapsed` with the estimate 113-165 mm off (the arm chasing a cloud that left while the peg hid the hole: the detector loses the opening once the peg's image
 # covers its far rim, the peg ~50 mm from it; rendered and looked at), `no_progress` 58-62 mm from the goal,
 # and force stops: round-in-square's four at 2 mm/s all came at the same pose, D 15 mm from the hole's
 # centre, 4.8 mm above it, tilted 10 deg, the recorded contact force 40-55 N until D jumped 4.8 mm up within
 # one 30 ms sample (2.4-2.8 kN peaks): a contact event of the simulation at that pose, not traced further.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
-                  "start_rate": 0.5, "max_speed": 0.015, "contact_application": "pressure", "sigma_tau": 1.0}
+                  "contact_application": "pressure", "sigma_tau": 1.0}
+PUB4_FAST = {"start_rate": 0.5, "max_speed": 0.015}  # the estimator's additions for the 10 mm/s rows
 # The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
 # choice for a hand-eye calibrated camera 1.5 m away: the calibrated model's ray through the hole's image
 # misses it by 3.7 mm in the table plane (2.8, -2.3 mm), 6 px. Publication 4's camera was a real one, and
@@ -272,7 +275,8 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
             for i in range(n):
                 off = tuple(np.round(rng.uniform(-5.0, 5.0, 2), 2)) + (0.0,)
                 cases.append(Case(f"{pair} {1e3 * v:.0f} mm/s", pair, off, "tilt-and-align", unc, seed=i,
-                                  overrides=PUB4_SKILL, estimator=PUB4_ESTIMATOR, speed=v, camera=True,
+                                  overrides=PUB4_SKILL, speed=v, camera=True,
+                                  estimator={**PUB4_ESTIMATOR, **(PUB4_FAST if v > 0.005 else {})},
                                   camera_error=camera_error, friction=friction))
     if modalities:
         for moving in (False, True):

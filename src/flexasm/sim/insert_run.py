@@ -123,7 +123,8 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
             writer.add_measurement(m)
             writer.add_ground_truth(m.t, gt.H_BC, gt.H_BD, gt.contact_force)
 
-    robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample, camera=sensor_cam)
+    robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample, camera=sensor_cam,
+                     on_command=writer.add_command if writer is not None else None)
     wall0 = time.perf_counter()
     try:
         res = skill.run(robot, SkillMode.SIMULATE, timing, progress=progress)

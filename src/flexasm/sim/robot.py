@@ -67,12 +67,14 @@ class SimRobot:
 
     def __init__(self, workcell: Workcell, rng: np.random.Generator,
                  on_sample: Callable[[Measurement, GroundTruth], None] | None = None,
-                 camera: CameraSensor | None = None):
+                 camera: CameraSensor | None = None,
+                 on_command: Callable[[float, ImpedanceCommand], None] | None = None):
         self.wc = workcell
         self.camera = camera  # fixed camera (Publication 4): its detections ride on the measurements
         self.m, self.d = workcell.model, workcell.data
         self.rng = rng
         self.on_sample = on_sample
+        self.on_command = on_command  # (t, command) of every command taken, e.g. for a recording
         cfg = workcell.cfg
         self.sensor = cfg.sensor
         self.ctrl = CartesianImpedanceController(self.m, workcell.site_D, workcell.dof_ids, workcell.qpos_ids,
@@ -111,6 +113,8 @@ class SimRobot:
 
     def command(self, cmd: ImpedanceCommand) -> None:
         self.ctrl.set_command(cmd)
+        if self.on_command is not None:
+            self.on_command(self.t, cmd)
 
     def measure(self) -> Measurement:
         """Simulate up to the next sample time and return that sample."""
