@@ -216,3 +216,79 @@ def test_publication_4_camera_is_off_by_a_few_mm_at_the_hole():
     assert all(c.camera_error == PUB4_CAMERA_ERROR for c in cases)
     assert all(c.camera_error == ((0.0,) * 3,) * 2 for c in moving_hole_cases(runs=1, quick=True,
                                                                              camera_error=((0, 0, 0), (0, 0, 0))))
+
+
+def _held_at(name, D_C_mm):
+    """The workcell with the held part's D at D_C_mm from the hole's entrance C (upright, as at the goal)."""
+    inst = get_scenario(name).build(np.zeros(6))
+    H_CD = inst.H_CT.copy()
+    H_CD[:3, 3] = np.asarray(D_C_mm, dtype=float) * 1e-3
+    return inst, Workcell(dataclasses.replace(inst.workcell, H_BD_start=inst.workcell.H_BC @ H_CD))
+
+
+def _pub4_sensor(inst, wc) -> CameraSensor:
+    from flexasm.experiments.insertion_campaign import PUB4_CAMERA_ERROR, moving_hole_camera
+
+    s = CameraSensor(wc, moving_hole_camera(PUB4_CAMERA_ERROR), np.random.default_rng(0), H_BCbar=inst.H_BCbar)
+    if s.mode != "rendered":
+        pytest.skip(s.mode_reason)
+    return s
+
+
+@pytest.mark.parametrize("name, D_C_mm", [
+    ("square-peg", (-47.0, -33.0, 36.0)),  # the peg's image over the far rim (session 24's lost opening)
+    ("square-peg", (0.0, -20.0, 20.0)),  # half the opening behind the peg
+    ("round-peg", (-30.0, -20.0, 30.0)),
+    ("round-in-square", (-20.0, 0.0, 20.0)),
+])
+def test_rim_fit_finds_a_partly_hidden_opening_near_the_last_detection(name, D_C_mm):
+    inst, wc = _held_at(name, D_C_mm)
+    sensor = _pub4_sensor(inst, wc)
+    try:
+        img, own = sensor.render(), sensor.self_mask()
+        uv = _true_uv(sensor, wc)
+        assert sensor.detect(img, t=0.0) is None  # no whole opening: the blob detector alone loses it
+        assert sensor.detect(img, t=0.0, self_mask=own) is None  # nor the rim fit without an earlier detection
+        sensor._track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)  # the last detection, 0.5 s ago, 7 px off
+        det = sensor.detect(img, t=0.5, self_mask=own)
+        # Far from the last detection (beyond the search radius) it reports nothing rather than something else.
+        sensor._track = (uv[0] + 150.0, uv[1], 0.4)
+        far = sensor.detect(img, t=0.5, self_mask=own)
+    finally:
+        sensor.close()
+    assert det is not None and sensor.n_rim_fits == 1
+    assert np.linalg.norm([det.u, det.v] - uv) < 1.5  # px; measured <= 0.5 px (calibration error 6 px)
+    assert far is None
+
+
+def test_rim_fit_refuses_an_opening_the_held_part_covers():
+    inst, wc = _held_at("square-peg", (0.0, 0.0, 30.0))  # above the opening: only slivers of its rim show
+    sensor = _pub4_sensor(inst, wc)
+    try:
+        uv = _true_uv(sensor, wc)
+        sensor._track = (uv[0], uv[1], 0.0)
+        assert sensor.detect(sensor.render(), t=0.1, self_mask=sensor.self_mask()) is None
+    finally:
+        sensor.close()
+
+
+def test_self_mask_covers_the_held_part_and_not_the_hole():
+    inst, wc = _held_at("round-peg", (0.0, -20.0, 20.0))
+    sensor = _pub4_sensor(inst, wc)
+    try:
+        own = sensor.self_mask()
+    finally:
+        sensor.close()
+    cam = sensor.cfg.pinhole()
+    uv_D = np.rint(cam.project(wc.H_BD()[None, :3, 3])[0]).astype(int)
+    assert own[uv_D[1], uv_D[0]]  # D, on the held part's axis
+    far = np.rint(cam.project((wc.H_BC() @ np.array([0.0, 0.06, 0.0, 1.0]))[None, :3])[0]).astype(int)
+    assert not own[far[1], far[0]]  # the top face 60 mm beyond the hole, away from the peg
+
+
+def test_a_block_with_one_hole_has_one_opening():
+    from flexasm.sim.camera_sensor import hole_openings
+
+    mesh = get_scenario("square-peg").build(np.zeros(6)).workcell.env.mesh
+    (opening,) = hole_openings(mesh, -1e-4)  # not the block's outline too, whose centroid lies in the hole
+    assert np.all(np.abs(opening).max(axis=0) < np.abs(mesh.bounds).max(axis=0)[:2] - 1e-3)

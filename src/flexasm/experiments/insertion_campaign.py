@@ -225,9 +225,14 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # and force stops: round-in-square's four at 2 mm/s all came at the same pose, D 15 mm from the hole's
 # centre, 4.8 mm above it, tilted 10 deg, the recorded contact force 40-55 N until D jumped 4.8 mm up within
 # one 30 ms sample (2.4-2.8 kN peaks): a contact event of the simulation at that pose, not traced further.
+# Every detection weighs (`occlusion_px` 0 instead of 100 px; session 25): the rendered detector now fits the
+# opening's outline to the rim the peg leaves visible and refuses an opening bordering the robot's own
+# silhouette (`CameraSensor._rim_fit`), so a detection near the peg's image is no longer a cut blob's biased
+# centroid; the 100 px rule had thrown those away, and they are the ones that follow the hole while the peg
+# approaches it. Measured (realtime, 2 workers, rendered camera, rows of 10): see the campaign below.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
-                  "occlusion_rule": "detection", "sigma_f": 20.0, "sigma_px": 3.0, "stop_rate": 0.2,
-                  "contact_application": "pressure", "sigma_tau": 1.0}
+                  "occlusion_rule": "detection", "occlusion_px": 0.0, "sigma_f": 20.0, "sigma_px": 3.0,
+                  "stop_rate": 0.2, "contact_application": "pressure", "sigma_tau": 1.0}
 PUB4_FAST = {"start_rate": 0.5, "max_speed": 0.015}  # the estimator's additions for the 10 mm/s rows
 # The simulated camera's calibration error (translation mm, rotation deg in the camera frame V), flexasm's
 # choice for a hand-eye calibrated camera 1.5 m away: the calibrated model's ray through the hole's image
@@ -333,6 +338,8 @@ def run_case(c: Case) -> dict:
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
+            "camera_detections": run.details.get("camera_detections", 0),
+            "camera_rim_fits": run.details.get("camera_rim_fits", 0),
             "retries": run.details.get("retries", 0), "camera_recoveries": run.details.get("camera_recoveries", 0),
             "jams_found": run.details.get("jams_found", 0),
             "wedged_found": run.details.get("wedged_found", 0),

@@ -17,6 +17,10 @@ just below the rim, the part's own cross-section there. It is scenery drawn from
 geometry at its true pose, like the rest of the image; the detector only sees
 pixels, and anything above the hole (the peg, the arm) still hides it.
 
+Where the arm or the held part hides part of the opening (the peg approaching it), the detector fits the
+opening's known outline to the rim still seen, near the last detection (`CameraSensor._rim_fit`); the robot's
+own silhouette, which a real robot draws from its model at the measured joints, tells its edges from the rim.
+
 Where offscreen rendering is unavailable (no OSMesa/EGL, or `render=False`)
 the sensor falls back to projecting the true hole centre with Gaussian pixel
 noise and the occlusion rule of Publication 4 Sec. 6.2; every such detection
@@ -106,6 +110,16 @@ class CameraSensorConfig:
     part_min_value: int = 120  # of 255, HSV
     min_hole_area_px: float = 200.0  # px^2, smaller holes in the mask are noise
     min_solidity: float = 0.9  # area / convex-hull area: a hole cut by an occluder is not reported
+    # The rim fit (flexasm's addition, session 25): where the arm or the held part hides part of the opening,
+    # the opening's known outline, placed on the entrance plane of the nominal pose, is fitted to the rim
+    # still visible, near the last detection. The robot knows where its own body is in the image (its model
+    # at the measured joints, drawn through the calibrated camera, `self_margin_px` wider for the calibration
+    # error): edges there are its silhouette, not the rim. 0 s: whole openings only (Publication 4).
+    track_s: float = 2.0  # s after the last detection in which the rim fit may look for the hole
+    search_px: float = 12.0  # px, the search radius right after a detection
+    search_px_s: float = 40.0  # px/s the radius grows since (20 mm/s at the hole, twice Publication 4's top speed)
+    rim_min_fraction: float = 0.4  # of the outline that must be seen on the rim
+    self_margin_px: int = 10  # px the robot's own silhouette is widened (6 px calibration error, plus 4)
     dark_cap_depth: float = 0.5e-3  # m below the entrance C where the hole's darkness is painted
     dark_cap_rgb: tuple[float, float, float] = (0.08, 0.08, 0.09)  # the look of a 60 mm deep blind hole
     # Calibration error: `H_BV` is the pose the program was calibrated to (what the estimator uses); the
@@ -132,6 +146,11 @@ class CameraSensorConfig:
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise ConfigError(f"camera.{name}", getattr(self, name), "needs three finite numbers")
             object.__setattr__(self, name, tuple(float(a) for a in v))
+        if not (self.track_s >= 0 and self.search_px >= 0 and self.search_px_s >= 0 and self.self_margin_px >= 0):
+            raise ConfigError("camera.track_s", (self.track_s, self.search_px, self.search_px_s, self.self_margin_px),
+                              "the rim fit's time, search radii and margin must be >= 0")
+        if not 0.0 < self.rim_min_fraction <= 1.0:
+            raise ConfigError("camera.rim_min_fraction", self.rim_min_fraction, "must lie in (0, 1]")
         if not self.fallback_sigma_px >= 0 or not self.occlusion_px >= 0:
             raise ConfigError("camera.fallback_sigma_px", (self.fallback_sigma_px, self.occlusion_px),
                               "noise and occlusion radius must be >= 0")
@@ -160,13 +179,20 @@ class CameraSensor:
         self.cfg = config
         self.rng = rng  # the fallback's pixel noise
         self._camera = self.cfg.true_pinhole()  # renders and detects; the estimator gets `cfg.pinhole()`
-        self._check_geometry(workcell.H_BC() if H_BCbar is None else np.asarray(H_BCbar, dtype=float))
+        self._H_BCbar = workcell.H_BC() if H_BCbar is None else np.asarray(H_BCbar, dtype=float)
+        self._check_geometry(self._H_BCbar)
         self._period = 1.0 / self.cfg.rate_hz
         self._next_t = 0.0
         self.n_detections = 0
         self.n_misses = 0  # images in which no hole was found (occluded, out of view)
+        self.n_rim_fits = 0  # detections by the rim fit (the opening partly hidden)
         self.last_frame_t: float | None = None
         self._renderer: mujoco.Renderer | None = None
+        self._self_renderer: mujoco.Renderer | None = None
+        self._track: tuple[float, float, float] | None = None  # (u, v, t) of the last detection
+        # The outline of the opening the detector reports, just below the entrance, and its normals away from
+        # the opening (towards the top face), in C; the rim fit's model.
+        self._rim_C, self._rim_normals_C = _outline_samples(workcell.cfg.env.mesh, -1e-4, spacing=1e-3)
         # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
         self._cap_C = _fan_triangles(hole_openings(workcell.cfg.env.mesh, -self.cfg.dark_cap_depth),
                                      -self.cfg.dark_cap_depth)
@@ -230,21 +256,37 @@ class CameraSensor:
         # No hard shadows: a workcell camera is lit diffusely, and the arm's sharp shadow across the part
         # would cut the hole out of the part's region. It also saves the shadow-map pass.
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        # Overwrite the OpenGL camera (both stereo eyes) with the pinhole model: pose, then an off-axis
-        # frustum whose near-plane edges are the image borders, x = n (u - cx) / fx, y_gl = -n (v - cy) / fy.
-        n, W, H = 0.05, cam.width, cam.height
-        for gl in r.scene.camera:
-            gl.pos[:] = cam.H_BV[:3, 3]
-            gl.forward[:] = cam.H_BV[:3, 2]  # z_V, the optical axis
-            gl.up[:] = -cam.H_BV[:3, 1]  # OpenGL's up is the image's -y
-            gl.orthographic = 0
-            gl.frustum_near, gl.frustum_far = n, 10.0
-            gl.frustum_center = n * (0.5 * W - cam.cx) / cam.fx
-            gl.frustum_width = n * 0.5 * W / cam.fx
-            gl.frustum_top = n * cam.cy / cam.fy
-            gl.frustum_bottom = -n * (H - cam.cy) / cam.fy
+        _set_gl_camera(r.scene, cam)
         self._add_dark_cap(r.scene)
         return r.render()
+
+    def self_mask(self) -> np.ndarray:
+        """(height, width) bool: where the robot's own body (the arm and the held part) lies in the image.
+
+        What a real robot has from its model at the measured joint positions, drawn through the calibrated
+        camera (`cfg.pinhole()`), not the one that takes the images; drawn at a quarter of the resolution
+        (the segmentation pass costs twice the colour image at full size) and widened by `self_margin_px`.
+        """
+        if self._renderer is None:
+            raise RenderingUnavailable(f"camera runs in fallback mode: {self.mode_reason}")
+        k, cam = _SELF_MASK_SCALE, self.cfg.pinhole()
+        if self._self_renderer is None:
+            self._self_renderer = mujoco.Renderer(self.wc.model, height=-(-cam.height // k), width=-(-cam.width // k))
+            m = self.wc.model
+            self._self_geoms = np.flatnonzero(~np.isin(m.geom_bodyid, (0, self.wc.env_body)))
+        r = self._self_renderer
+        small = PinholeCamera(cam.H_BV, cam.fx / k, cam.fy / k, cam.cx / k, cam.cy / k, r.width, r.height)
+        r.update_scene(self.wc.data, scene_option=self._option)
+        _set_gl_camera(r.scene, small)
+        r.enable_segmentation_rendering()
+        try:
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
+        own = (seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[:, :, 0], self._self_geoms)
+        big = cv2.resize(own.astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        d = 2 * self.cfg.self_margin_px + 1
+        return cv2.dilate(big, np.ones((d, d), np.uint8)).astype(bool)
 
     def _add_dark_cap(self, scene: mujoco.MjvScene) -> None:
         H_BC = self.wc.H_BC()
@@ -262,13 +304,14 @@ class CameraSensor:
             scene.ngeom += 1
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in (self._renderer, self._self_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._self_renderer = None
 
     # -- detection -----------------------------------------------------------------
-    def detect(self, image: np.ndarray, t: float) -> CameraDetection | None:
-        """Centre of the hole opening in an RGB image, or None where no whole hole is visible.
+    def detect(self, image: np.ndarray, t: float, self_mask: np.ndarray | None = None) -> CameraDetection | None:
+        """Centre of the hole opening in an RGB image, or None where it is not seen.
 
         The part's top face is a bright, unsaturated region; the opening is a
         hole in it (`RETR_CCOMP` lists such holes as child contours). The hole's
@@ -276,11 +319,30 @@ class CameraSensor:
         opening, and the centroid of that contour is the projection of the
         opening's centre C (a circle parallel to the image plane projects to a
         circle about the projected centre). Blob centre as in Pub. 4 Sec. 4.5 ("the center of the area").
+
+        self_mask: where the robot's own body lies in the image (`self_mask()`). An opening whose rim
+        touches it is not whole (a straight cut across a square opening leaves a convex blob, off centre);
+        where none is whole, the opening's outline is fitted to the rim still seen (`_rim_fit`). None:
+        whole openings only, the robot's body unknown.
         """
+        mask = self._part_mask(image)
+        uv = self._whole_opening(mask, self_mask)
+        if uv is None and self_mask is not None:
+            uv = self._rim_fit(mask, self_mask, t)
+            self.n_rim_fits += uv is not None
+        if uv is None:
+            return None
+        self._track = (float(uv[0]), float(uv[1]), float(t))
+        return CameraDetection(t=float(t), u=float(uv[0]), v=float(uv[1]))
+
+    def _part_mask(self, image: np.ndarray) -> np.ndarray:
         cfg = self.cfg
         hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
-        mask = ((hsv[:, :, 1] <= cfg.part_max_saturation) & (hsv[:, :, 2] >= cfg.part_min_value)).astype(np.uint8)
-        contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        return (hsv[:, :, 1] <= cfg.part_max_saturation) & (hsv[:, :, 2] >= cfg.part_min_value)
+
+    def _whole_opening(self, mask: np.ndarray, self_mask: np.ndarray | None) -> tuple[float, float] | None:
+        cfg = self.cfg
+        contours, hierarchy = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
         best, best_area = None, cfg.min_hole_area_px
         for c, (_, _, _, parent) in zip(contours, hierarchy[0] if hierarchy is not None else ()):
             if parent < 0:
@@ -288,6 +350,8 @@ class CameraSensor:
             area = cv2.contourArea(c)
             if area < best_area:
                 continue
+            if self_mask is not None and self_mask[c[:, 0, 1], c[:, 0, 0]].any():
+                continue  # the robot's body borders it: part of the opening may lie behind it
             hull = cv2.contourArea(cv2.convexHull(c))
             if hull > 0 and area / hull >= cfg.min_solidity:
                 best, best_area = c, area
@@ -295,7 +359,87 @@ class CameraSensor:
             return None
         mom = cv2.moments(best)
         # Contour points are pixel indices; pixel (i, j) covers [i, i+1) x [j, j+1) in the model's coordinates.
-        return CameraDetection(t=float(t), u=mom["m10"] / mom["m00"] + 0.5, v=mom["m01"] / mom["m00"] + 0.5)
+        return mom["m10"] / mom["m00"] + 0.5, mom["m01"] / mom["m00"] + 0.5
+
+    def _rim_fit(self, part: np.ndarray, own: np.ndarray, t: float) -> tuple[float, float] | None:
+        """The opening's centre from the part of its rim that is seen, near the last detection, or None.
+
+        The outline (`_outline_samples`) is placed on the entrance plane of the nominal pose H_BCbar where the
+        last detection's ray meets it and projected through the calibrated camera; then shifted in the image
+        to where most of its points lie on the rim (a top-face pixel next to one that is neither top face nor
+        robot) with the face outside and the opening inside, and refined to the sub-pixel. Accepted only if
+        `rim_min_fraction` of the outline is seen, the seen rim fixes both image directions (not one straight
+        edge) and no top face shows inside the fitted outline.
+        """
+        cfg = self.cfg
+        if self._track is None or t - self._track[2] > cfg.track_s or len(self._rim_C) == 0:
+            return None
+        u0, v0, t0 = self._track
+        radius = cfg.search_px + cfg.search_px_s * (t - t0)
+        cam = cfg.pinhole()
+        H = self._H_BCbar.copy()
+        o, d = cam.ray(np.array([[u0, v0]]))
+        n = H[:3, 2]
+        H[:3, 3] = o + ((H[:3, 3] - o) @ n) / (d[0] @ n) * d[0]
+        uv_c = cam.project(H[None, :3, 3])[0]
+        P_B = self._rim_C @ H[:3, :3].T + H[:3, 3]
+        uv = cam.project(P_B)
+        nrm = cam.project(P_B + 1e-3 * self._rim_normals_C @ H[:3, :3].T) - uv
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(nrm))):
+            return None
+        # The region of interest: the outline wherever the search may put it, plus the polarity probes.
+        lo = np.floor(uv.min(axis=0) - radius - 8).astype(int)
+        hi = np.ceil(uv.max(axis=0) + radius + 8).astype(int)
+        lo = np.maximum(lo, 0)
+        hi = np.minimum(hi, (cam.width, cam.height))
+        if np.any(hi - lo < 8):
+            return None
+        part_r = part[lo[1]:hi[1], lo[0]:hi[0]]
+        free = ~part_r & ~own[lo[1]:hi[1], lo[0]:hi[0]]
+        rim = part_r & cv2.dilate(free.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        dt = cv2.distanceTransform((~rim).astype(np.uint8), cv2.DIST_L2, 5)
+        # Outline points relative to the centre, as indices into the region: a rim pixel is the face's pixel
+        # next to the edge, whose centre lies half a pixel out of the opening; pixel i's centre is at i + 0.5.
+        rel = uv - uv_c + 0.5 * nrm - 0.5 - lo
+        shape = np.array(dt.shape[::-1]) - 1
+
+        def support(centres: np.ndarray) -> np.ndarray:  # (K, 2) centres -> (K, M) outline points on the rim
+            p = centres[:, None, :] + rel[None]
+            ok = np.all((p >= 3) & (p <= shape - 3), axis=2)
+            i = np.clip(np.rint(p).astype(int), 0, shape)
+            out = np.clip(np.rint(p + 3 * nrm).astype(int), 0, shape)  # 3 px out: the face
+            inn = np.clip(np.rint(p - 3 * nrm).astype(int), 0, shape)  # 3 px in: the opening (not the robot)
+            return (ok & (dt[i[..., 1], i[..., 0]] <= 1.5) & part_r[out[..., 1], out[..., 0]]
+                    & free[inn[..., 1], inn[..., 0]])
+
+        def grid(centre, r, step):
+            g = np.arange(-r, r + 1e-9, step)
+            du, dv = np.meshgrid(g, g)
+            keep = du**2 + dv**2 <= r**2 + 1e-9
+            return np.asarray(centre) + np.column_stack([du[keep], dv[keep]])
+
+        c = np.array([u0, v0])
+        for r, step in ((radius, 2.0 if radius > 16 else 1.0), (2.0, 1.0)):
+            cand = grid(c, r, step)
+            c = cand[np.argmax(support(cand).sum(axis=1))]
+        seen = support(c[None])[0]
+        if seen.sum() < cfg.rim_min_fraction * len(seen):
+            return None
+        # Sub-pixel: least squares of the distance to the rim over the points seen (bilinear distance map).
+        cand = grid(c, 1.0, 0.1)
+        p = cand[:, None, :] + rel[seen][None]
+        cost = (_bilinear(dt, p) ** 2).mean(axis=1)
+        c = cand[np.argmin(cost)]
+        rms = float(np.sqrt(cost.min()))
+        ns = nrm[seen]
+        both_ways = np.linalg.eigvalsh(ns.T @ ns / len(ns))[0]
+        # Inside the fitted outline (4 px in) lies the opening or the robot, never the top face.
+        inside = np.clip(np.rint(c + rel - 4.5 * nrm).astype(int), 0, shape)
+        face_inside = part_r[inside[:, 1], inside[:, 0]].mean()
+        if rms > 1.0 or both_ways < 0.15 or face_inside > 0.05:
+            return None
+        return float(c[0]), float(c[1])
 
     def detect_fallback(self, t: float) -> CameraDetection | None:
         """The true hole centre projected, with Gaussian pixel noise; None if out of view or occluded.
@@ -322,7 +466,10 @@ class CameraSensor:
         self.last_frame_t = float(t)
         # Keep the phase (18 images per simulated second at any sample rate); after a long pause restart.
         self._next_t = self._next_t + self._period if self._next_t + self._period > t else t + self._period
-        det = self.detect(self.render(), t) if self.mode == "rendered" else self.detect_fallback(t)
+        if self.mode == "rendered":
+            det = self.detect(self.render(), t, self.self_mask() if self.cfg.track_s > 0 else None)
+        else:
+            det = self.detect_fallback(t)
         if det is None:
             self.n_misses += 1
         else:
@@ -363,11 +510,68 @@ def hole_openings(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
     loops = _section_loops(mesh, z)
     out = []
     for i, loop in enumerate(loops):
-        c = tuple(float(v) for v in loop.mean(axis=0))
+        # A point of the loop itself (its centroid may lie inside an inner loop: the outline of a block)
+        c = tuple(float(v) for v in loop[0])
         inside = (cv2.pointPolygonTest(other.astype(np.float32), c, False) > 0 for j, other in enumerate(loops) if j != i)
         if any(inside):
             out.append(loop)
     return out
+
+
+_SELF_MASK_SCALE = 4  # the robot's silhouette is drawn at a quarter of the image's resolution
+
+
+def _set_gl_camera(scene: mujoco.MjvScene, cam: PinholeCamera) -> None:
+    """Overwrite the OpenGL camera (both stereo eyes) with a pinhole model: pose, then an off-axis frustum
+    whose near-plane edges are the image borders, x = n (u - cx) / fx, y_gl = -n (v - cy) / fy."""
+    n, W, H = 0.05, cam.width, cam.height
+    for gl in scene.camera:
+        gl.pos[:] = cam.H_BV[:3, 3]
+        gl.forward[:] = cam.H_BV[:3, 2]  # z_V, the optical axis
+        gl.up[:] = -cam.H_BV[:3, 1]  # OpenGL's up is the image's -y
+        gl.orthographic = 0
+        gl.frustum_near, gl.frustum_far = n, 10.0
+        gl.frustum_center = n * (0.5 * W - cam.cx) / cam.fx
+        gl.frustum_width = n * 0.5 * W / cam.fx
+        gl.frustum_top = n * cam.cy / cam.fy
+        gl.frustum_bottom = -n * (H - cam.cy) / cam.fy
+
+
+def _bilinear(img: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """img sampled at fractional indices p (..., 2) = (column, row), clamped to the image."""
+    h, w = img.shape
+    x = np.clip(p[..., 0], 0, w - 1.001)
+    y = np.clip(p[..., 1], 0, h - 1.001)
+    i, j = x.astype(int), y.astype(int)
+    fx, fy = x - i, y - j
+    return ((1 - fx) * (1 - fy) * img[j, i] + fx * (1 - fy) * img[j, i + 1]
+            + (1 - fx) * fy * img[j + 1, i] + fx * fy * img[j + 1, i + 1])
+
+
+def _outline_samples(mesh: trimesh.Trimesh, z: float, spacing: float = 0.5e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) every `spacing` along the outline of the opening around C's axis at height z, in C, and
+    their unit normals (M, 3) pointing away from the opening; empty if the part has no opening there."""
+    loops = hole_openings(mesh, z)
+    around = [lp for lp in loops if cv2.pointPolygonTest(lp.astype(np.float32), (0.0, 0.0), False) > 0]
+    if not (around or loops):
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    loop = max(around or loops, key=lambda lp: abs(_signed_area(lp)))
+    closed = np.vstack([loop, loop[:1]])
+    seg = np.diff(closed, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+    m = int(np.clip(np.ceil(s[-1] / spacing), 32, 400))
+    at = np.linspace(0.0, s[-1], m, endpoint=False)
+    k = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(seg) - 1)
+    pts = closed[k] + ((at - s[k]) / np.maximum(s[k + 1] - s[k], 1e-12))[:, None] * seg[k]
+    tan = seg[k] / np.linalg.norm(seg[k], axis=1, keepdims=True)
+    out = np.column_stack([tan[:, 1], -tan[:, 0]]) * np.sign(_signed_area(loop))  # right of a CCW loop: outward
+    zeros = np.zeros((m, 1))
+    return np.hstack([pts, zeros + z]), np.hstack([out, zeros])
+
+
+def _signed_area(loop: np.ndarray) -> float:
+    x, y = loop[:, 0], loop[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _fan_triangles(openings: list[np.ndarray], z: float) -> np.ndarray:

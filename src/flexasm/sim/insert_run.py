@@ -135,6 +135,9 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
     wall = time.perf_counter() - wall0
     if sensor_cam is not None:
         res.details["camera_mode"] = sensor_cam.mode
+        res.details["camera_images"] = sensor_cam.n_detections + sensor_cam.n_misses
+        res.details["camera_detections"] = sensor_cam.n_detections
+        res.details["camera_rim_fits"] = sensor_cam.n_rim_fits  # of the detections: the opening partly hidden
         sensor_cam.close()
     if writer is not None:
         writer.close()
