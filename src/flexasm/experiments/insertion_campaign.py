@@ -230,7 +230,7 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # silhouette (`CameraSensor._rim_fit`), so a detection near the peg's image is no longer a cut blob's biased
 # centroid; the 100 px rule had thrown those away, and they are the ones that follow the hole while the peg
 # approaches it. Measured (realtime, 2 workers, rendered camera, rows of 10, the same day): 10 mm/s square peg
-# 9/10 and 9/10 (42.0 s), round-in-square 10/10 (27.3 s), round peg 10/10 (29.5 s) against 8/10 (46.5 s),
+# 9/10 three times (42.0-46.4 s), round-in-square 10/10 (27.3 s), round peg 10/10 (29.5 s) against 8/10 (46.5 s),
 # 9/10 (39.6 s) and 7/10 (45.8 s) with whole openings only and the 100 px rule; 2 mm/s 10/10 on each pair
 # (42.5, 32.1, 30.1 s). The rim fit gave 40-100 detections a run (2-6 s of images) the blob detector lost.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
