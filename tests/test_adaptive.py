@@ -381,3 +381,24 @@ def test_tilt_and_align_push_depth_moves_only_the_push_against_the_far_wall():
     assert np.allclose(np.delete(paper.H_CD, 1, axis=0), np.delete(deep.H_CD, 1, axis=0))
     with pytest.raises(ConfigError, match="push_depth"):
         tilt_and_align_path(0.06, push_depth=0.07)
+
+
+def test_tilt_and_align_untwist_turns_the_part_back_just_below_the_fourth_point():
+    from flexasm.motion.path import tilt_and_align_path
+    from flexasm.sim.scenarios import get_scenario
+
+    paper, turned = tilt_and_align_path(0.06), tilt_and_align_path(0.06, untwist=0.002)
+    assert len(turned) == len(paper) + 1
+    assert np.allclose(turned.H_CD[:4], paper.H_CD[:4]) and np.allclose(turned.H_CD[-1], paper.H_CD[-1])
+    yaw = lambda H: np.rad2deg(np.arctan2(H[1, 0], H[0, 0]))
+    assert yaw(paper.H_CD[3]) == pytest.approx(3.0) and yaw(turned.H_CD[3]) == pytest.approx(3.0)
+    assert np.allclose(turned.H_CD[4], se3.make_pose(np.eye(3), [0.0, 0.0, -0.012]))  # aligned, 2 mm lower
+    # interpolated, every point below the new one is aligned about the axis; as printed they turn back over 60 mm
+    fine_paper, fine = paper.interpolated(), turned.interpolated()
+    assert max(abs(yaw(H)) for H in fine.H_CD if H[2, 3] < -0.012 + 1e-9) < 1e-9
+    assert max(abs(yaw(H)) for H in fine_paper.H_CD if H[2, 3] < -0.012 + 1e-9) > 2.8
+    assert len(get_scenario("square-peg").build().path) == len(paper) + 1
+    assert len(get_scenario("round-peg").build().path) == len(paper)
+    for bad in (0.0, -0.001, 0.07, float("nan")):
+        with pytest.raises(ConfigError, match="untwist"):
+            tilt_and_align_path(0.06, untwist=bad)

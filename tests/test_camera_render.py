@@ -261,15 +261,44 @@ def test_rim_fit_finds_a_partly_hidden_opening_near_the_last_detection(name, D_C
     assert far is None
 
 
-def test_rim_fit_refuses_an_opening_the_held_part_covers():
-    inst, wc = _held_at("square-peg", (0.0, 0.0, 30.0))  # above the opening: only slivers of its rim show
+@pytest.mark.parametrize("name, D_C_mm", [
+    ("square-peg", (0.0, 0.0, 30.0)),  # above the opening: only slivers of its rim show
+    ("square-peg", (20.0, 0.0, 6.0)),  # tilted-in pose of T-bar's push, upright here
+    ("round-peg", (0.0, 0.0, 8.0)),
+])
+def test_covered_opening_is_found_by_the_part_outline(name, D_C_mm):
+    """The peg as wide as the hole right above it hides the opening's rim (the rim fit refuses it); the
+    block's outer outline on the same top face still shows and gives C."""
+    inst, wc = _held_at(name, D_C_mm)
     sensor = _pub4_sensor(inst, wc)
     try:
+        img, own = sensor.render(), sensor.self_mask()
         uv = _true_uv(sensor, wc)
-        sensor._track = (uv[0], uv[1], 0.0)
-        assert sensor.detect(sensor.render(), t=0.1, self_mask=sensor.self_mask()) is None
+        sensor._track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)
+        mask = sensor._part_mask(img)
+        assert sensor._whole_opening(mask, own) is None
+        assert sensor._rim_fit(mask, own, 0.1, sensor._outlines[0]) is None  # the opening's own rim: refused
+        det = sensor.detect(img, t=0.1, self_mask=own)
+        sensor._track = (uv[0] - 150.0, uv[1], 0.0)
+        far = sensor.detect(img, t=0.1, self_mask=own)
     finally:
         sensor.close()
+    assert det is not None and sensor.n_rim_fits == 1 and sensor.n_outline_fits == 1
+    assert np.linalg.norm([det.u, det.v] - uv) < 1.5  # px; measured <= 0.2 px
+    assert far is None
+
+
+def test_outer_outline_normals_point_into_the_top_face():
+    from flexasm.sim.camera_sensor import _outline_samples
+
+    mesh = get_scenario("square-peg").build(np.zeros(6)).workcell.env.mesh
+    for which, half in (("opening", 0.040), ("outer", 0.070)):
+        p, n = _outline_samples(mesh, -1e-4, 1e-3, which=which)
+        assert np.allclose(np.abs(p[:, :2]).max(axis=1), half, atol=1e-6)  # on the square of that half width
+        inward = np.sum(n[:, :2] * -p[:, :2], axis=1) > 0
+        assert np.all(inward == (which == "outer"))  # the face lies outside the opening, inside the outline
+    profile = get_scenario("profile-fixture").build(np.zeros(6)).workcell.env.mesh
+    assert len(_outline_samples(profile, -1e-4, which="outer")[0]) == 0  # no opening there: nothing to fit
 
 
 def test_self_mask_covers_the_held_part_and_not_the_hole():

@@ -233,6 +233,13 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # 9/10 three times (42.0-46.4 s), round-in-square 10/10 (27.3 s), round peg 10/10 (29.5 s) against 8/10 (46.5 s),
 # 9/10 (39.6 s) and 7/10 (45.8 s) with whole openings only and the 100 px rule; 2 mm/s 10/10 on each pair
 # (42.5, 32.1, 30.1 s). The rim fit gave 40-100 detections a run (2-6 s of images) the blob detector lost.
+# The part's outer outline (session 26): with the peg right above the opening nothing of its rim shows, and the
+# carried hole stopped there unseen (10.6 s at 10 mm/s): the estimate ran on at 10 mm/s, 25-45 mm past it within
+# 3 s (traced, square peg). The detector now fits the block's outline on the same top face when the opening's
+# rim is hidden (0.1-0.2 px at the rendered test poses) and keeps the hole in sight all the way down. Measured
+# (realtime, 2 workers, rendered camera, with the square peg's untwist, `scenarios.SCENARIOS`): 10 mm/s
+# square peg 10/10 (37.3 s), round-in-square 10/10 (27.3 s), round peg 10/10 (29.8 s), against 10/10 (41.5 s)
+# for the square with the untwist alone the same day and 9/10 three times (42.0-46.4 s) in session 25.
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "occlusion_px": 0.0, "sigma_f": 20.0, "sigma_px": 3.0,
                   "stop_rate": 0.2, "contact_application": "pressure", "sigma_tau": 1.0}
@@ -343,6 +350,7 @@ def run_case(c: Case) -> dict:
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
             "camera_detections": run.details.get("camera_detections", 0),
             "camera_rim_fits": run.details.get("camera_rim_fits", 0),
+            "camera_outline_fits": run.details.get("camera_outline_fits", 0),
             "retries": run.details.get("retries", 0), "camera_recoveries": run.details.get("camera_recoveries", 0),
             "jams_found": run.details.get("jams_found", 0),
             "wedged_found": run.details.get("wedged_found", 0),

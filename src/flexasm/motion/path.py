@@ -27,7 +27,8 @@ T_BAR_DEPTH_PUB4 = 60.0  # mm, hole depth the path was written for (last point 1
 
 
 def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = True,
-                        roll_deg: float = 0.0, push_depth: float = 0.002) -> "ObjectCentricPath":
+                        roll_deg: float = 0.0, push_depth: float = 0.002,
+                        untwist: float | None = None) -> "ObjectCentricPath":
     """T-bar of Publication 4 for a hole of the given depth (m).
 
     The last point lies `overshoot` below the bottom, so the impedance controller
@@ -42,6 +43,11 @@ def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = Tr
     apart; a roll puts one side lower.
     `push_depth`: how far below the entrance D is commanded at the second point, the push against the far
     wall (Publication 4: 2 mm).
+    `untwist` (m; None: T-bar as printed): a point this far below the fourth turns the part back to the hole's
+    orientation about its axis, so the rest of the way down is commanded aligned. T-bar's fourth point holds
+    the +3 deg of its twist 10 mm below the entrance and undoes it over the 60 mm to the last point, which a
+    square peg with little clearance can only follow against the walls (flexasm's addition; see
+    `scenarios.SCENARIOS["square-peg"]`).
     """
     if not np.isfinite(roll_deg) or abs(roll_deg) > 20.0:
         raise ConfigError("roll_deg", roll_deg, "must be a finite angle within +-20 deg")
@@ -53,6 +59,11 @@ def tilt_and_align_path(depth: float, overshoot: float = 0.010, twist: bool = Tr
     if not twist:
         pts[:, 3] = 0.0
     pts[:3, 5] = roll_deg
+    if untwist is not None:
+        if not (np.isfinite(untwist) and 0.0 < untwist < depth + overshoot + pts[3, 2] * 1e-3):
+            raise ConfigError("untwist", untwist, "must be a finite length > 0 (m) that ends above the last point")
+        aligned = np.array([0.0, 0.0, pts[3, 2] - untwist * 1e3, 0.0, 0.0, 0.0])
+        pts = np.insert(pts, 4, aligned, axis=0)
     return ObjectCentricPath.from_mm_deg(pts)
 
 

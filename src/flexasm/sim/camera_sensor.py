@@ -20,6 +20,8 @@ pixels, and anything above the hole (the peg, the arm) still hides it.
 Where the arm or the held part hides part of the opening (the peg approaching it), the detector fits the
 opening's known outline to the rim still seen, near the last detection (`CameraSensor._rim_fit`); the robot's
 own silhouette, which a real robot draws from its model at the measured joints, tells its edges from the rim.
+Where the held part covers the opening altogether (a peg as wide as the hole, right above it), the part's own
+outer outline on its top face is fitted the same way: the part is rigid, so its outline locates C as well.
 
 Where offscreen rendering is unavailable (no OSMesa/EGL, or `render=False`)
 the sensor falls back to projecting the true hole centre with Gaussian pixel
@@ -185,14 +187,18 @@ class CameraSensor:
         self._next_t = 0.0
         self.n_detections = 0
         self.n_misses = 0  # images in which no hole was found (occluded, out of view)
-        self.n_rim_fits = 0  # detections by the rim fit (the opening partly hidden)
+        self.n_rim_fits = 0  # detections by the rim fit (the opening partly hidden), either outline
+        self.n_outline_fits = 0  # of those: by the part's outer outline (the opening hidden altogether)
         self.last_frame_t: float | None = None
         self._renderer: mujoco.Renderer | None = None
         self._self_renderer: mujoco.Renderer | None = None
         self._track: tuple[float, float, float] | None = None  # (u, v, t) of the last detection
         # The outline of the opening the detector reports, just below the entrance, and its normals away from
-        # the opening (towards the top face), in C; the rim fit's model.
-        self._rim_C, self._rim_normals_C = _outline_samples(workcell.cfg.env.mesh, -1e-4, spacing=1e-3)
+        # the opening (towards the top face), in C; the rim fit's model. Then the part's outer outline at the
+        # same height, its normals into the top face too.
+        mesh = workcell.cfg.env.mesh
+        self._outlines = [_outline_samples(mesh, -1e-4, spacing=1e-3),
+                          _outline_samples(mesh, -1e-4, spacing=1e-3, which="outer")]
         # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
         self._cap_C = _fan_triangles(hole_openings(workcell.cfg.env.mesh, -self.cfg.dark_cap_depth),
                                      -self.cfg.dark_cap_depth)
@@ -328,8 +334,12 @@ class CameraSensor:
         mask = self._part_mask(image)
         uv = self._whole_opening(mask, self_mask)
         if uv is None and self_mask is not None:
-            uv = self._rim_fit(mask, self_mask, t)
-            self.n_rim_fits += uv is not None
+            for k, outline in enumerate(self._outlines):
+                uv = self._rim_fit(mask, self_mask, t, outline)
+                if uv is not None:
+                    self.n_rim_fits += 1
+                    self.n_outline_fits += k == 1
+                    break
         if uv is None:
             return None
         self._track = (float(uv[0]), float(uv[1]), float(t))
@@ -361,8 +371,12 @@ class CameraSensor:
         # Contour points are pixel indices; pixel (i, j) covers [i, i+1) x [j, j+1) in the model's coordinates.
         return mom["m10"] / mom["m00"] + 0.5, mom["m01"] / mom["m00"] + 0.5
 
-    def _rim_fit(self, part: np.ndarray, own: np.ndarray, t: float) -> tuple[float, float] | None:
-        """The opening's centre from the part of its rim that is seen, near the last detection, or None.
+    def _rim_fit(self, part: np.ndarray, own: np.ndarray, t: float,
+                 outline: tuple[np.ndarray, np.ndarray]) -> tuple[float, float] | None:
+        """The opening's centre from the part of an outline that is seen, near the last detection, or None.
+
+        outline: points (M, 3) in C on the entrance plane and their normals (M, 3) into the top face: the
+        opening's rim, or the part's outer outline (`_outline_samples`).
 
         The outline (`_outline_samples`) is placed on the entrance plane of the nominal pose H_BCbar where the
         last detection's ray meets it and projected through the calibrated camera; then shifted in the image
@@ -372,7 +386,8 @@ class CameraSensor:
         edge) and no top face shows inside the fitted outline.
         """
         cfg = self.cfg
-        if self._track is None or t - self._track[2] > cfg.track_s or len(self._rim_C) == 0:
+        rim_C, normals_C = outline
+        if self._track is None or t - self._track[2] > cfg.track_s or len(rim_C) == 0:
             return None
         u0, v0, t0 = self._track
         radius = cfg.search_px + cfg.search_px_s * (t - t0)
@@ -382,9 +397,9 @@ class CameraSensor:
         n = H[:3, 2]
         H[:3, 3] = o + ((H[:3, 3] - o) @ n) / (d[0] @ n) * d[0]
         uv_c = cam.project(H[None, :3, 3])[0]
-        P_B = self._rim_C @ H[:3, :3].T + H[:3, 3]
+        P_B = rim_C @ H[:3, :3].T + H[:3, 3]
         uv = cam.project(P_B)
-        nrm = cam.project(P_B + 1e-3 * self._rim_normals_C @ H[:3, :3].T) - uv
+        nrm = cam.project(P_B + 1e-3 * normals_C @ H[:3, :3].T) - uv
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(nrm))):
             return None
@@ -434,7 +449,8 @@ class CameraSensor:
         rms = float(np.sqrt(cost.min()))
         ns = nrm[seen]
         both_ways = np.linalg.eigvalsh(ns.T @ ns / len(ns))[0]
-        # Inside the fitted outline (4 px in) lies the opening or the robot, never the top face.
+        # Inside the fitted outline (4 px against the normals) lies the opening, the robot or, for the outer
+        # outline, what surrounds the part; never the top face.
         inside = np.clip(np.rint(c + rel - 4.5 * nrm).astype(int), 0, shape)
         face_inside = part_r[inside[:, 1], inside[:, 0]].mean()
         if rms > 1.0 or both_ways < 0.15 or face_inside > 0.05:
@@ -508,14 +524,14 @@ def _section_loops(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
 def hole_openings(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
     """Outlines (n, 2) of the openings of a part's cross-section at height z: loops inside another loop."""
     loops = _section_loops(mesh, z)
-    out = []
-    for i, loop in enumerate(loops):
-        # A point of the loop itself (its centroid may lie inside an inner loop: the outline of a block)
-        c = tuple(float(v) for v in loop[0])
-        inside = (cv2.pointPolygonTest(other.astype(np.float32), c, False) > 0 for j, other in enumerate(loops) if j != i)
-        if any(inside):
-            out.append(loop)
-    return out
+    return [loop for i, loop in enumerate(loops) if _inside_another(loops, i)]
+
+
+def _inside_another(loops: list[np.ndarray], i: int) -> bool:
+    """Whether loop i lies inside another of the loops (tested at a point of the loop itself: its centroid
+    may lie inside an inner loop, the outline of a block around its hole)."""
+    c = tuple(float(v) for v in loops[i][0])
+    return any(cv2.pointPolygonTest(other.astype(np.float32), c, False) > 0 for j, other in enumerate(loops) if j != i)
 
 
 _SELF_MASK_SCALE = 4  # the robot's silhouette is drawn at a quarter of the image's resolution
@@ -548,14 +564,28 @@ def _bilinear(img: np.ndarray, p: np.ndarray) -> np.ndarray:
             + (1 - fx) * fy * img[j + 1, i] + fx * fy * img[j + 1, i + 1])
 
 
-def _outline_samples(mesh: trimesh.Trimesh, z: float, spacing: float = 0.5e-3) -> tuple[np.ndarray, np.ndarray]:
-    """Points (M, 3) every `spacing` along the outline of the opening around C's axis at height z, in C, and
-    their unit normals (M, 3) pointing away from the opening; empty if the part has no opening there."""
+def _outline_samples(mesh: trimesh.Trimesh, z: float, spacing: float = 0.5e-3,
+                     which: Literal["opening", "outer"] = "opening") -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) every `spacing` along an outline of the cross-section at height z, in C, and their unit
+    normals (M, 3) pointing into the material (the top face): `opening`, the opening around C's axis (normals
+    away from it); `outer`, the part's outer outline, the largest loop (normals inwards). Empty if there is
+    no such loop (no opening; an outer outline that is the opening's own, a part that is only a ring)."""
+    if which == "outer":
+        loops = _section_loops(mesh, z)
+        outer = [lp for i, lp in enumerate(loops) if not _inside_another(loops, i)]
+        if not outer or len(outer) == len(loops):  # no opening: its outline is all the detector would see
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        pts, nrm = _sampled(max(outer, key=lambda lp: abs(_signed_area(lp))), z, spacing)
+        return pts, -nrm
     loops = hole_openings(mesh, z)
     around = [lp for lp in loops if cv2.pointPolygonTest(lp.astype(np.float32), (0.0, 0.0), False) > 0]
     if not (around or loops):
         return np.zeros((0, 3)), np.zeros((0, 3))
-    loop = max(around or loops, key=lambda lp: abs(_signed_area(lp)))
+    return _sampled(max(around or loops, key=lambda lp: abs(_signed_area(lp))), z, spacing)
+
+
+def _sampled(loop: np.ndarray, z: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) every `spacing` along a closed loop (n, 2) at height z and their outward unit normals."""
     closed = np.vstack([loop, loop[:1]])
     seg = np.diff(closed, axis=0)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])

@@ -138,6 +138,7 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
         res.details["camera_images"] = sensor_cam.n_detections + sensor_cam.n_misses
         res.details["camera_detections"] = sensor_cam.n_detections
         res.details["camera_rim_fits"] = sensor_cam.n_rim_fits  # of the detections: the opening partly hidden
+        res.details["camera_outline_fits"] = sensor_cam.n_outline_fits  # of those: by the part's outer outline
         sensor_cam.close()
     if writer is not None:
         writer.close()

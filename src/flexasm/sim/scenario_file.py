@@ -147,7 +147,7 @@ def _from_spec(spec: InsertScenarioSpec, base_dir: Path, strategy: str | None) -
         raise ConfigError("goal_H_CT", None, "the environment part has no frame T: give goal_H_CT")
     sc = Scenario(spec.name, f"scenario file {spec.name}", held=lambda: held, env=lambda: env,
                   twist=base.twist if base else False, roll_deg=base.roll_deg if base else 0.0,
-                  push_depth=base.push_depth if base else 0.002,
+                  push_depth=base.push_depth if base else 0.002, untwist=base.untwist if base else None,
                   H_BCbar=spec.nominal_pose.H() if spec.nominal_pose else None,
                   H_AD=spec.grasp_H_AD.H() if spec.grasp_H_AD else None)
     est = replace(PUB5_ESTIMATOR, **_overrides(EstimatorConfig, spec.estimator, "estimator"))

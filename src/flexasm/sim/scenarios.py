@@ -32,6 +32,7 @@ class Scenario:
     twist: bool = True  # keep the +-3 deg turns of T-bar
     roll_deg: float = 0.0  # T-bar's tilt about x while meeting the entrance (`tilt_and_align_path`)
     push_depth: float = 0.002  # m, T-bar's push against the far wall below the entrance (Publication 4: 2 mm)
+    untwist: float | None = None  # m, T-bar turned back to the hole's orientation this far below its fourth point
     sensor: SensorConfig = field(default_factory=SensorConfig)
     H_BCbar: np.ndarray | None = None  # nominal pose; None: on the table at TABLE_XY
     H_AD: np.ndarray | None = None  # grasp; None: the part hangs below the flange, D at its bottom
@@ -40,7 +41,8 @@ class Scenario:
               arm: ArmConfig | None = None) -> "ScenarioInstance":
         held, env = self.held(), self.env()
         depth = -env.frames["T"][2, 3]
-        path = tilt_and_align_path(depth, twist=self.twist, roll_deg=self.roll_deg, push_depth=self.push_depth)
+        path = tilt_and_align_path(depth, twist=self.twist, roll_deg=self.roll_deg, push_depth=self.push_depth,
+                                   untwist=self.untwist)
         # The block stands on the table top (z = 0 in B); C is its entrance.
         z_C = -float(env.mesh.bounds[0, 2])
         H_BCbar = (se3.make_pose(np.eye(3), np.array([TABLE_XY[0], TABLE_XY[1], z_C])) if self.H_BCbar is None
@@ -85,8 +87,12 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("round-peg-1mm", "round peg 79 mm into round hole 80 mm, depth 60 mm (Publications 3 and 5)",
                  held=partial(parts.round_peg, diameter=0.079), env=partial(parts.round_hole, diameter=0.080),
                  push_depth=0.010),
+        # The square peg's 0.2 mm clearance admits 0.14 deg about the axis, and T-bar's fourth point still
+        # commands +3 deg 10 mm below the entrance: the walls hold the peg aligned against the 50 Nm/rad of the
+        # impedance while it goes down, and a peg that reaches the entrance turned stays turned (session 25:
+        # 2.1 deg, no progress). Turned back 2 mm below the fourth point (`tilt_and_align_path`'s untwist).
         Scenario("square-peg", "square peg 79.8 mm into square hole 80.0 mm, depth 60 mm (Publication 4)",
-                 held=parts.square_peg, env=parts.square_hole),
+                 held=parts.square_peg, env=parts.square_hole, untwist=0.002),
         Scenario("round-in-square", "round peg 78.9 mm into square hole 80.0 mm (Publication 4)",
                  held=parts.round_peg, env=parts.square_hole),
     ]
