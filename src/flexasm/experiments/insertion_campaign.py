@@ -239,7 +239,8 @@ MODALITY_PAIR = "round-peg"  # Publication 4 Fig. 16 compares the modalities on 
 # rim is hidden (0.1-0.2 px at the rendered test poses) and keeps the hole in sight all the way down. Measured
 # (realtime, 2 workers, rendered camera, with the square peg's untwist, `scenarios.SCENARIOS`): 10 mm/s
 # square peg 10/10 (37.3 s), round-in-square 10/10 (27.3 s), round peg 10/10 (29.8 s), against 10/10 (41.5 s)
-# for the square with the untwist alone the same day and 9/10 three times (42.0-46.4 s) in session 25.
+# for the square with the untwist alone the same day and 9/10 three times (42.0-46.4 s) in session 25; 2 mm/s
+# 10/10 on each pair (37.6, 25.9, 26.8 s).
 PUB4_ESTIMATOR = {"state": "constant-velocity", "sigma_d": 0.5e-3, "p_miss": 0.1, "reset_share": 0.1,
                   "occlusion_rule": "detection", "occlusion_px": 0.0, "sigma_f": 20.0, "sigma_px": 3.0,
                   "stop_rate": 0.2, "contact_application": "pressure", "sigma_tau": 1.0}
