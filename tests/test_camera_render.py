@@ -288,6 +288,43 @@ def test_covered_opening_is_found_by_the_part_outline(name, D_C_mm):
     assert far is None
 
 
+def test_publication_4_detector_loses_the_covered_opening():
+    """The paper's detector (whole openings only) sees nothing where flexasm's fits the part's outline."""
+    from flexasm.experiments.insertion_campaign import PUB4_CAMERA_ERROR, moving_hole_camera
+
+    inst, wc = _held_at("square-peg", (0.0, 0.0, 30.0))  # as the first pose of the outline fit's test above
+    sensor = CameraSensor(wc, moving_hole_camera(PUB4_CAMERA_ERROR, "publication-4"), np.random.default_rng(0),
+                          H_BCbar=inst.H_BCbar)
+    if sensor.mode != "rendered":
+        pytest.skip(sensor.mode_reason)
+    try:
+        uv = _true_uv(sensor, wc)
+        sensor._track = (uv[0], uv[1], 0.0)  # just seen: only the fits would use it
+        assert sensor.maybe_detect(0.1) is None
+    finally:
+        sensor.close()
+    assert sensor.n_misses == 1 and sensor.n_rim_fits == 0
+
+
+def test_modality_comparison_repeats_the_moving_camera_rows_with_publication_4s_detector():
+    from flexasm.errors import ConfigError
+    from flexasm.experiments.insertion_campaign import moving_hole_camera, moving_hole_cases
+
+    cases = moving_hole_cases(runs=1, speeds=(0.002,))
+    by = {c.case: c for c in cases}
+    for mod in ("vision", "both"):
+        ours, paper = by[f"modality {mod}, moving"], by[f"modality {mod}, moving, Publication 4's detector"]
+        assert (paper.offset_mm, paper.seed, paper.speed) == (ours.offset_mm, ours.seed, ours.speed)
+        assert ours.detector == "flexasm" and paper.detector == "publication-4"
+        assert ours.estimator["occlusion_px"] == 0.0 and paper.estimator["occlusion_px"] == 100.0
+        assert paper.estimator["tactile"] == ours.estimator["tactile"] == (mod == "both")
+    assert not any("Publication 4's detector" in c.case and c.speed == 0 for c in cases)
+    assert moving_hole_camera(detector="publication-4").track_s == 0.0 < moving_hole_camera().track_s
+    with pytest.raises(ConfigError) as e:
+        moving_hole_camera(detector="blob")
+    assert e.value.field == "detector"
+
+
 def test_outer_outline_normals_point_into_the_top_face():
     from flexasm.sim.camera_sensor import _outline_samples
 

@@ -49,6 +49,7 @@ class Case:
     camera: bool = False  # the fixed camera of Publication 4, its detections fused
     camera_error: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # its calibration error: translation mm, rotation deg
     friction: float | None = None  # sliding friction between the parts; None: the parts' own (0.3)
+    detector: str = "flexasm"  # the camera's detector: "flexasm" (rim and outline fits) or "publication-4"
     record: str | None = None  # folder for the run's recording, kept only if the run fails (`run_campaign`)
 
 
@@ -262,7 +263,14 @@ PUB4_SKILL = {"wait_steps": 25, "start_offset": (-0.12, 0.0, 0.08), "timeout_s":
               "camera_recoveries": 1}
 
 
-def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))):
+# Publication 4's detector (Sec. 6.2): whole openings only (a blob's centre; no rim or outline fit, `track_s`
+# 0) and its occlusion rule, a detection within 100 px of the held part's image thrown away (`occlusion_px`).
+PUB4_DETECTOR_CAMERA = {"track_s": 0.0}
+PUB4_DETECTOR_ESTIMATOR = {"occlusion_px": 100.0}
+DETECTORS = ("flexasm", "publication-4")
+
+
+def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), detector: str = "flexasm"):
     """Publication 4's camera, 1.5 m from the hole; flexasm places it 35 deg off the vertical on the side away
     from the arm, which would otherwise hide the hole as soon as the peg approaches (measured with the camera
     straight above: no detection once the peg is within about 60 mm)."""
@@ -273,7 +281,13 @@ def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))):
     target = (TABLE_XY[0], TABLE_XY[1], 0.06)
     H_BV = looking_at((TABLE_XY[0] + 1.5 * np.sin(th), TABLE_XY[1], 0.06 + 1.5 * np.cos(th)), target)
     err_mm, err_deg = calibration_error
-    return CameraSensorConfig(H_BV=H_BV, calibration_error_mm=tuple(err_mm), calibration_error_deg=tuple(err_deg))
+    if detector not in DETECTORS:
+        from flexasm.errors import ConfigError
+
+        raise ConfigError("detector", detector, f"must be one of {', '.join(DETECTORS)}")
+    extra = PUB4_DETECTOR_CAMERA if detector == "publication-4" else {}
+    return CameraSensorConfig(H_BV=H_BV, calibration_error_mm=tuple(err_mm), calibration_error_deg=tuple(err_deg),
+                              **extra)
 
 
 def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = True, quick: bool = False,
@@ -304,6 +318,15 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
                                       "tilt-and-align", unc, seed=50 + i, overrides=PUB4_SKILL, estimator=est,
                                       speed=0.002 if moving else 0.0, camera=mod != "touch",
                                       camera_error=camera_error, friction=friction))
+        # The moving hole's camera rows again with Publication 4's detector, on the same offsets and seeds: the
+        # paper's finding (vision alone fails once the peg hides the hole) is about that detector; flexasm's
+        # keeps the hole in sight through the part's outline (session 26), so its vision alone may succeed.
+        # Measured (session 27, realtime, 2 workers, rendered camera, seeds 50-52 and 60-65): Publication 4's
+        # detector vision alone 0/9 (`no_progress` 60 mm above the goal, estimates 3.9-9.1 mm off), vision +
+        # touch 3/3 (27.1 s); flexasm's vision alone 3/9, vision + touch 3/3 (session 26).
+        cases += [replace(c, case=c.case.replace(", moving", ", moving, Publication 4's detector"),
+                          detector="publication-4", estimator={**c.estimator, **PUB4_DETECTOR_ESTIMATOR})
+                  for c in list(cases) if c.case in ("modality vision, moving", "modality both, moving")]
     return cases
 
 
@@ -325,7 +348,7 @@ def run_case(c: Case) -> dict:
 
         motion = Carried(speed=c.speed)
     if c.camera:
-        camera = moving_hole_camera(c.camera_error)
+        camera = moving_hole_camera(c.camera_error, c.detector)
     t0 = time.perf_counter()
     try:
         run, _, _ = run_insertion(c.scenario, c.offset_mm, cfg, Uncertainty(kind, tuple(pos), tuple(rot)),
@@ -349,6 +372,7 @@ def run_case(c: Case) -> dict:
             "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
             "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
             "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
+            "detector": c.detector if c.camera else None,
             "camera_detections": run.details.get("camera_detections", 0),
             "camera_rim_fits": run.details.get("camera_rim_fits", 0),
             "camera_outline_fits": run.details.get("camera_outline_fits", 0),
