@@ -20,3 +20,4 @@ skill:
     frequency: [1.5, 2.0, 0.0, 3.0, 2.8, 0.0]   # Hz
   verify_s: 0.3                         # s, each push of the check by feel
   guide_force: 20.0                     # N, how hard the local step presses the peg on the face
+  filter_rate_hz: 10.0                  # Hz, filter steps (not one per measurement: the cloud settles slower)

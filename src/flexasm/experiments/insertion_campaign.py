@@ -109,10 +109,20 @@ def locally_guided_cases(strategy: str = "locally-guided", which=("round", "prof
         # 30 N 25/25 (17.3 s, 8 retries); at 20 N with max_linear_velocity 40 mm/s 25/25 (14.8 s, 9 retries, peak
         # contact forces median 270 N); with verify_s 0.2 s 24/25 (17.3 s; a peg 1.35 mm from the goal at
         # 0.75 deg passed the check).
+        # The filter steps at 10 Hz instead of at every measurement (33 Hz): the update is tempered down to the ESS
+        # floor (0.3 N particles) in most steps while the peg stands on the face, so at 33 Hz the cloud settled on one
+        # side of the peg within 0.5 s of the first touch, often the wrong one (traced at (20, 20) mm: the estimate 39
+        # mm off at 1.5 s with a spread of 2 mm; the peg walked away from the hole and retried twice). Measured (session
+        # 27, realtime, 2 workers, the grid on eight seed sets, 0-24 and +1000 ... +7000): 200/200, mean 13.5 s (per
+        # grid 14.7, 12.4, 16.6, 13.0, 14.9, 11.9, 12.4, 12.4 s; 20 retries) against 199/200, 15.4 s at 33 Hz on the
+        # same sets (16.5 (three grids), 14.2, 15.9, 14.6, 12.1, 15.7, 19.0, 15.1 s; 48 retries in 250 runs), lower on
+        # six of the eight; 6.67 Hz 16.2 and 16.1 s on seeds 0-24. Position error 0.49 mm either way. At 10 Hz most runs
+        # repeat in realtime mode (a step's compute, ~20 ms, is over before the next measurement is due): four grids on
+        # seeds 0-24 gave 14.65-14.80 s, 21 of 25 runs the same within 0.7 s.
         if strategy == "locally-guided":
             ovr = {"oscillation": Oscillation(amplitude=(3.0, 3.0, 0.0, 2.0, 2.0, 0.0),
                                               frequency=(1.5, 2.0, 0.0, 3.0, 2.8, 0.0)), "verify_s": 0.3,
-                   "guide_force": 20.0}
+                   "guide_force": 20.0, "filter_rate_hz": 10.0}
         # The upright peg (locally guided) rests flat on the top face, held up by the crescent where it overlaps
         # the face: the moment of that support (15 N at ~35 mm, 0.5 Nm) points to the hole (session 21 measured
         # that an upright peg's contact carries no moment, see above; the rocked peg's does). The contact force at
