@@ -15,7 +15,8 @@ from flexasm.robot.kinematics import RobotModel
 from flexasm.sim.insert_run import run_insertion
 from flexasm.sim.scenario_file import load_scenario
 from flexasm.sim.scenarios import get_scenario
-from flexasm.skills.base import SkillOutcome, TimingMode
+from flexasm.sim.robot import TimingMode
+from flexasm.skills.base import SkillOutcome
 from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
 
 EXE = str(Path(sys.executable).with_name("flexasm"))
@@ -281,17 +282,17 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
 
 def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows():
     from flexasm.geometry import se3
-    from flexasm.skills.insert import _LateralCheck
+    from flexasm.skills.insert import FeelCheck
 
     R = se3.euler_zyx_to_matrix(np.array([[np.pi / 2, 0.0, 0.0]]))[0]  # C's x axis along B's y
     H_BC = se3.make_pose(R, np.array([0.6, 0.0, 0.1]))
     H_CD = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))
-    check = _LateralCheck(0.0, H_CD, H_CD, 3e-3, 0.5, H_BC)
+    check = FeelCheck(0.0, H_CD, H_CD, 3e-3, 0.5, H_BC)
     for t, push in ((0.1, R[:, 0]), (0.6, -R[:, 0]), (1.1, R[:, 1]), (1.6, -R[:, 1])):
         assert np.allclose(check.target(t, H_BC)[:3, 3] - (H_BC @ H_CD)[:3, 3], 3e-3 * push)
     assert np.allclose(check.target(2.2, H_BC), H_BC @ H_CD)  # back, and pressed again
     H_press = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.07]))
-    check = _LateralCheck(0.0, H_CD, H_press, 3e-3, 0.5, H_BC)
+    check = FeelCheck(0.0, H_CD, H_press, 3e-3, 0.5, H_BC)
     assert np.allclose(check.target(0.1, H_BC)[:3, 3], (H_BC @ H_CD)[:3, 3] + 3e-3 * R[:, 0])  # no press
     assert np.allclose(check.target(2.2, H_BC), H_BC @ H_CD)
     assert np.allclose(check.target(2.7, H_BC), H_BC @ H_press)
@@ -310,13 +311,13 @@ def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows(
 
 def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks():
     from flexasm.geometry import se3
-    from flexasm.skills.insert import _LateralCheck
+    from flexasm.skills.insert import FeelCheck
 
     H_BC = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.1]))
     R_tilt = se3.euler_zyx_to_matrix(np.array([[0.0, 0.01, 0.0]]))[0]
     H_CD = se3.make_pose(R_tilt, np.array([0.4e-3, -0.3e-3, -0.06]))  # measured: tilted, off the command
     H_press = se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.06]))  # the command aimed at the measured depth
-    check = _LateralCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3)
+    check = FeelCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3)
     target = se3.inv(H_BC) @ check.target(2.7, H_BC)
     assert np.allclose(target[:3, :3], R_tilt) and np.allclose(target[:2, 3], H_CD[:2, 3])  # no side load, no moment
     assert np.isclose(target[2, 3], -0.07)  # `press` below the measured depth
@@ -333,7 +334,7 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
                                         (True, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0185]]))[0], True),
                                         (True, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0]]))[0], False),
                                         (False, se3.euler_zyx_to_matrix(np.array([[0.5, 0.0, 0.0]]))[0], True)):
-        check = _LateralCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3,
+        check = FeelCheck(0.0, H_CD, H_press, 2e-3, 0.5, H_BC, sink=1e-3, press=10e-3,
                               tilt_limit=np.deg2rad(1.0), H_CT=H_CT, axisymmetric=axisymmetric)
         check.observe(2.7, se3.make_pose(R_end, H_CD[:3, 3] - [0.0, 0.0, 0.4e-3]))
         assert not check.sank and check.tilted == wedged and check.passed == (not wedged)
@@ -343,8 +344,6 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
         InsertConfig(stall_check_within=-1e-3)
     with pytest.raises(ConfigError, match="filter_rate_hz"):
         InsertConfig(filter_rate_hz=0.0)
-    with pytest.raises(ConfigError, match="progress"):
-        InsertConfig(progress="distance")
     with pytest.raises(ConfigError, match="free_force"):
         InsertConfig(free_force=float("nan"))
     with pytest.raises(ConfigError, match="guide_force"):
@@ -381,7 +380,7 @@ def test_the_kernels_are_ready_before_the_skills_clock_starts(monkeypatch):
 
 @pytest.mark.parametrize("dwell", [0.5, 0.3])
 def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
-    """Oracle: MuJoCo. The check's pushes (`_LateralCheck`, 2 mm along C's axes, no press) at the skill's
+    """Oracle: MuJoCo. The check's pushes (`FeelCheck`, 2 mm along C's axes, no press) at the skill's
     5 Hz commands, with the round locally guided grid's rocking: the round peg 40 mm down the 1 mm clearance
     hole moves within its clearance and passes; standing on the face 20 mm beside the hole it follows the
     pushes and fails. Measured: ranges of 1.02 and 5.22 mm at 0.5 s a push, 0.92 and 3.11 mm at 0.3 s (the
@@ -391,7 +390,7 @@ def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
     from flexasm.robot.interface import ImpedanceCommand
     from flexasm.sim.robot import SimRobot
     from flexasm.sim.workcell import Workcell
-    from flexasm.skills.insert import _LateralCheck
+    from flexasm.skills.insert import FeelCheck
 
     case = locally_guided_cases(which=("round",))[0]
     cfg = InsertConfig(strategy="locally-guided", **case.overrides)
@@ -411,7 +410,7 @@ def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
         H_press = se3.make_pose(np.eye(3), np.array([x, 0.0, z]))
         m = go(inst.H_BCbar @ H_press, 120)
         gt = robot.latest_ground_truth
-        check = _LateralCheck(m.t, se3.inv(gt.H_BC) @ gt.H_BD, H_press, 2e-3, dwell, gt.H_BC)
+        check = FeelCheck(m.t, se3.inv(gt.H_BC) @ gt.H_BD, H_press, 2e-3, dwell, gt.H_BC)
         next_cmd = m.t
         while not check.done(m.t):
             if m.t >= next_cmd - 1e-9:

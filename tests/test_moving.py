@@ -113,7 +113,7 @@ def test_a_carried_hole_that_leaves_the_workspace_is_refused_before_the_run():
     from flexasm.errors import ConfigError
     from flexasm.sim.environment import Carried
     from flexasm.sim.insert_run import run_insertion
-    from flexasm.skills.base import TimingMode
+    from flexasm.sim.robot import TimingMode
 
     with pytest.raises(ConfigError, match="leaves the workspace") as e:
         run_insertion("square-peg", env_motion=Carried(distance=2.0), timing=TimingMode.LOCKSTEP)

@@ -501,7 +501,7 @@ def _insert(scenario: str, offset: Optional[str], strategy: Optional[str], timin
     from flexasm.experiments.figures import insert_commands, insert_errors, insert_sample_evolution
     from flexasm.sim.insert_run import run_insertion
     from flexasm.sim.scenario_file import load_scenario
-    from flexasm.skills.base import TimingMode
+    from flexasm.sim.robot import TimingMode
 
     if strategy is not None and strategy not in ("tilt-and-align", "locally-guided", "combined"):
         raise ConfigError("--strategy", strategy, "must be tilt-and-align, locally-guided or combined")

@@ -223,7 +223,7 @@ def run_assembly(folder: Path, runs: int, config: InsertConfig, seed: int,
                  done: Callable[[dict], None]) -> dict:
     """Set one assembly up and run it `runs` times; each row goes to `done`. Returns the setup notes."""
     from flexasm.sim.insert_run import run_insertion
-    from flexasm.skills.base import TimingMode
+    from flexasm.sim.robot import TimingMode
 
     name = Path(folder).name
     t0 = time.perf_counter()

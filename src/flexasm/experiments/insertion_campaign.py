@@ -346,7 +346,7 @@ def run_case(c: Case) -> dict:
 
     from flexasm.errors import FlexasmError
     from flexasm.sim.insert_run import run_insertion
-    from flexasm.skills.base import TimingMode
+    from flexasm.sim.robot import TimingMode
     from flexasm.skills.insert import InsertConfig, Uncertainty
 
     base = InsertConfig(strategy=c.strategy)

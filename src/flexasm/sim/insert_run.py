@@ -15,14 +15,14 @@ import numpy as np
 
 from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
-from flexasm.sim.robot import GroundTruth, SimRobot
+from flexasm.sim.robot import GroundTruth, SimRobot, TimingMode
 from flexasm.sim.run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
 from flexasm.sim.scenarios import Scenario, get_scenario
 from flexasm.sim.workcell import SensorConfig, Workcell
 
 if TYPE_CHECKING:
     from flexasm.sim.camera_sensor import CameraSensorConfig
-from flexasm.skills.base import SkillMode, TimingMode
+from flexasm.skills.base import SkillMode
 from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
 
 # What `flexasm insert` tells the robot program about each scenario's hole by default: within what the
@@ -124,10 +124,10 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
             writer.add_ground_truth(m.t, gt.H_BC, gt.H_BD, gt.contact_force)
 
     robot = SimRobot(wc, np.random.default_rng(seed), on_sample=on_sample, camera=sensor_cam,
-                     on_command=writer.add_command if writer is not None else None)
+                     on_command=writer.add_command if writer is not None else None, timing=timing)
     wall0 = time.perf_counter()
     try:
-        res = skill.run(robot, SkillMode.SIMULATE, timing, progress=progress)
+        res = skill.run(robot, SkillMode.SIMULATE, progress=progress)
     except BaseException:
         if writer is not None:
             writer.abort()

@@ -9,10 +9,17 @@ arm reports: q, dq and the external joint torque estimate
 
 plus Gaussian noise, bias and an optional low-pass, but never a pose of anything
 in the environment. Ground truth is kept separately for evaluation code.
+
+The simulated robot keeps the clock (`TimingMode`): in lockstep the simulation
+waits for whoever asks for the next measurement; in realtime the arm moves on,
+under its last command, for as long as the caller took since the last
+measurement, as a real arm would.
 """
 
 from __future__ import annotations
 
+import enum
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
@@ -62,13 +69,28 @@ class ForceWatch:
         return self.f
 
 
+class TimingMode(enum.Enum):
+    """How simulated time relates to the caller's compute time.
+
+    lockstep: the simulation waits for the caller (every measurement reaches it);
+    realtime: simulated time advances by the wall-clock time the caller spent since the last measurement, the
+    arm moving on under its last command meanwhile, so a slow estimator costs what it would on a real arm.
+    """
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
 class SimRobot:
     """Implements `flexasm.robot.interface.RobotInterface` on a `Workcell`."""
 
     def __init__(self, workcell: Workcell, rng: np.random.Generator,
                  on_sample: Callable[[Measurement, GroundTruth], None] | None = None,
                  camera: CameraSensor | None = None,
-                 on_command: Callable[[float, ImpedanceCommand], None] | None = None):
+                 on_command: Callable[[float, ImpedanceCommand], None] | None = None,
+                 timing: TimingMode = TimingMode.LOCKSTEP):
+        self.timing = timing
+        self._returned: tuple[float, float] | None = None  # (sample time, wall time) of the last measurement
         self.wc = workcell
         self.camera = camera  # fixed camera (Publication 4): its detections ride on the measurements
         self.m, self.d = workcell.model, workcell.data
@@ -117,6 +139,17 @@ class SimRobot:
             self.on_command(self.t, cmd)
 
     def measure(self) -> Measurement:
+        """The next sample; in realtime, the first sample at or after the last one plus the caller's time since."""
+        m = self._next_measurement()
+        if self.timing is TimingMode.REALTIME and self._returned is not None:
+            t_last, wall_last = self._returned
+            t_due = t_last + (time.perf_counter() - wall_last)
+            while m.t + 1e-9 < t_due and self._status is RobotStatus.OK:
+                m = self._next_measurement()
+        self._returned = (m.t, time.perf_counter())
+        return m
+
+    def _next_measurement(self) -> Measurement:
         """Simulate up to the next sample time and return that sample."""
         while True:
             t, q, dq, tau_true, w_D = self._step()

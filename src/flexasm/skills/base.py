@@ -2,7 +2,7 @@
 
 - execute: on a robot (real or simulated) through `RobotInterface`, commands sent;
 - simulate: the same loop on a simulated robot, so a plan can be validated first; results are
-  labelled as simulated, and the timing mode (lockstep or realtime) is part of the result;
+  labelled as simulated (the simulated robot keeps the clock: `flexasm.sim.robot.TimingMode`);
 - observe: the estimator follows what someone else does with the arm; no command is sent.
 
 A skill ends with a typed outcome (an Enum) and a result carrying the reason.
@@ -23,19 +23,6 @@ class SkillMode(enum.Enum):
     OBSERVE = "observe"
 
 
-class TimingMode(enum.Enum):
-    """How simulated time relates to the estimator's compute time (simulate mode only).
-
-    lockstep: the simulation waits for the estimator (every measurement is filtered);
-    realtime: simulated time advances by the measured compute time of each cycle, the arm moving on
-    under its last command meanwhile, so a slow estimator costs what it would on a real arm.
-    On a real arm time is always real.
-    """
-
-    LOCKSTEP = "lockstep"
-    REALTIME = "realtime"
-
-
 class SkillOutcome(enum.Enum):
     SUCCEEDED = "succeeded"  # the stop criterion was met
     ROBOT_STOPPED = "robot_stopped"  # the arm stopped on a force or torque limit
@@ -49,7 +36,6 @@ class SkillOutcome(enum.Enum):
 class SkillResult:
     skill: str
     mode: SkillMode
-    timing_mode: TimingMode | None
     outcome: SkillOutcome
     reason: str
     duration_s: float  # robot time from the first to the last measurement
@@ -64,6 +50,5 @@ class Skill(ABC):
     name: str = "skill"
 
     @abstractmethod
-    def run(self, robot: RobotInterface, mode: SkillMode = SkillMode.EXECUTE,
-            timing: TimingMode | None = None) -> SkillResult:
-        """Run the skill on `robot` in `mode` (the timing mode applies to simulate mode)."""
+    def run(self, robot: RobotInterface, mode: SkillMode = SkillMode.EXECUTE) -> SkillResult:
+        """Run the skill on `robot` in `mode`."""

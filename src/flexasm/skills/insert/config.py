@@ -1,0 +1,213 @@
+"""The insertion skill's settings: what the program knows about the hole, and how the skill behaves."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from flexasm.errors import ConfigError
+from flexasm.estimation.offline import EstimatorConfig
+from flexasm.robot.interface import Oscillation
+
+Strategy = Literal["tilt-and-align", "locally-guided", "combined"]
+STRATEGIES: tuple[str, ...] = ("tilt-and-align", "locally-guided", "combined")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """What the program knows about the hole: the nominal pose is off by an unknown x (eq. 3.47).
+
+    kind: "uniform" (box of half widths) or "gaussian" (standard deviations); position in m,
+    rotation (alpha, beta, gamma ZYX) in rad; `offset` shifts the distribution's centre.
+    A rotation of zero keeps the estimator's state to the position (3-D).
+    """
+
+    kind: Literal["uniform", "gaussian"] = "uniform"
+    position: tuple[float, float, float] = (10e-3, 10e-3, 5e-3)
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.kind not in ("uniform", "gaussian"):
+            raise ConfigError("uncertainty.kind", self.kind, "must be 'uniform' or 'gaussian'")
+        for name in ("position", "rotation"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ConfigError(f"uncertainty.{name}", getattr(self, name), "needs 3 finite values >= 0")
+        if len(self.offset) not in (3, 6) or not np.all(np.isfinite(self.offset)):
+            raise ConfigError("uncertainty.offset", self.offset, "needs 3 or 6 finite values")
+
+    @property
+    def has_rotation(self) -> bool:
+        return bool(np.any(np.asarray(self.rotation) > 0))
+
+    @property
+    def lateral(self) -> float:
+        """m, the largest sideways offset the prior allows (3 sigma of a Gaussian)."""
+        return max(self.position[:2]) * (3.0 if self.kind == "gaussian" else 1.0)
+
+    def estimator_config(self, base: EstimatorConfig) -> EstimatorConfig:
+        off = np.zeros(6)
+        off[: len(self.offset)] = self.offset
+        if base.state == "constant-velocity":  # (x, xd, y, yd, z, zd), starting at rest
+            p = self.position
+            return replace(base, init=self.kind, init_offset=(off[0], 0.0, off[1], 0.0, off[2], 0.0),
+                           init_half_width=(p[0], 0.0, p[1], 0.0, p[2], 0.0))
+        if self.has_rotation:
+            # The filter's diffusion needs a non-zero spread in every variable it carries.
+            return replace(base, state="pose", init=self.kind, init_offset=tuple(off),
+                           init_half_width=tuple(self.position) + tuple(self.rotation))
+        return replace(base, state="position", init=self.kind, init_offset=tuple(off[:3]),
+                       init_half_width=tuple(self.position))
+
+
+# Publication 5: N = 320 samples, the bridge test, the rest as Publication 2; flexasm adds Coulomb friction
+# in the likelihood with the parts' coefficient (0.3, aluminium on aluminium), adaptive tempering with an ESS
+# floor of 0.3 N and the force projection (docs/decisions.md: "Coulomb friction in the likelihood",
+# "Adaptive tempering (ESS floor)", "Force projection").
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, force_projection=True)
+
+
+def _positive(cfg, *names: str) -> None:
+    for name in names:
+        v = getattr(cfg, name)
+        if not (np.isfinite(v) and v > 0):
+            raise ConfigError(name, v, "must be a finite number > 0")
+
+
+def _null_or_positive(cfg, quantity: str, unit: str, *names: str, zero_ok: bool = False) -> None:
+    for name in names:
+        v = getattr(cfg, name)
+        if v is not None and not (np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+            raise ConfigError(name, v, f"must be null or a finite {quantity} {'>=' if zero_ok else '>'} 0 in {unit}")
+
+
+@dataclass(frozen=True)
+class InsertConfig:
+    strategy: Strategy = "tilt-and-align"
+    estimator: EstimatorConfig = PUB5_ESTIMATOR
+    command_rate_hz: float = 5.0  # Publications 4 and 5
+    # Filter steps per second; None: one per measurement (33 Hz here). Publication 3 filters every 0.15 s.
+    filter_rate_hz: float | None = None
+    stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # Pub. 4 Table 1
+    oscillation: Oscillation = field(default_factory=Oscillation)  # Pub. 4 Table 1 (Pub. 5: round peg)
+    # m/s: the controller moves the set-point towards each command at no more than this (Pub. 4 Table 1
+    # "cartesian velocity 20 mm/s"; Publication 5 gives none).
+    max_linear_velocity: float = 0.02
+    d_T_max: float = 5e-3  # m, Pub. 4 Table 1
+    d_R_max: float = np.deg2rad(5.0)  # rad, Pub. 4 Table 1
+    # Alg. 7: Publication 5 gives no values for r_m and f. r_m bounds the step of one command (5 mm at 5 Hz
+    # is 25 mm/s, about the arm's 20 mm/s); f = 0.05 m/rad weighs 1 deg like 0.9 mm.
+    r_m: float = 5e-3
+    f: float = 0.05
+    # N, locally guided: until the measured contact force first exceeds this in an attempt, the part moves
+    # straight towards the estimated goal, at most r_m per command (Publication 5: "the peg moves down ...
+    # before contacting"); above the force that the joint-torque noise alone explains (docs/decisions.md,
+    # "Approach until contact"). None: Alg. 7 from the start.
+    approach_force: float | None = 12.0
+    # N, locally guided: the local step's set-point leads the part towards the estimated goal by this force
+    # over the smallest translational stiffness, so that a part on a face presses on it
+    # (`LocallyGuidedGenerator.lead`; docs/decisions.md, "Guide force"). 0: eq. 9 as printed.
+    guide_force: float = 10.0
+    # N: below this measured contact force the arm is in free space and the path executor takes every point
+    # it has reached at once (`AdaptivePathExecutor.take_reached`); in contact one point per command, as in
+    # Alg. 6. None: one point per command everywhere.
+    free_force: float | None = 5.0
+    # After a stall, walk the following points that are no farther one per command while the part stays
+    # stuck (`AdaptivePathExecutor.walk_blocked`; docs/decisions.md, "Walking a blocked path").
+    walk_blocked: bool = False
+    # On the path's last straight run (the push along the hole axis) reached points are taken at once in
+    # contact too (`AdaptivePathExecutor.take_reached_final`). False: one point per command there in contact.
+    take_reached_final: bool = True
+    # m: the path's first point is moved back along its first segment until the held part's lowest point
+    # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`;
+    # T-bar was written for the +-5 mm left after vision; docs/decisions.md, "Touchdown lead"). Parts whose
+    # lowest edge spans the opening keep the path. None: the path as given.
+    touchdown_margin: float | None = 5e-3
+    goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
+    # ... and the estimated rotation error, and the estimate's largest position spread (1 sigma), so that a
+    # confident-looking mean of a spread-out cloud does not end the skill.
+    goal_rotation_tolerance: float = np.deg2rad(1.0)  # rad
+    goal_max_spread: float = 1.0e-3  # m
+    # s without the estimated way to go (D's distance to the path point it approaches plus the path's length
+    # from there, `AdaptivePathExecutor.remaining`) shrinking by progress_m.
+    no_progress_s: float = 20.0
+    progress_m: float = 1.0e-3
+    collapse_steps: int = 10  # consecutive updates no particle could explain
+    # With a camera: an estimator collapse sends the part back to where the camera sees the hole (lifted
+    # `retreat` up and to the start's height, then to the start pose at the nominal hole, `start_offset`) and
+    # starts over from the ray of the next detection, at most camera_recoveries times; 0: a collapse ends the
+    # run. Not a retry: the collapsed cloud says nothing about where the hole is (docs/decisions.md,
+    # "Camera recoveries").
+    camera_recoveries: int = 0
+    # Retries (not in the papers; docs/decisions.md, "Retries with excluded regions"): after retry_after_s
+    # without progress the hole positions within retry_exclusion (across the hole axis) of the failed estimate
+    # are excluded (`ExcludedRegions`; a static part only), the part is lifted `retreat` along the estimated
+    # hole axis (with a camera: back to the start pose, out of the camera's line of sight) for at least
+    # retreat_s, the particles are spread again (a share retry_keep kept, the rest from the prior; with a
+    # camera: on the ray of its next detection) and the path starts over; at most `retries` times, then
+    # no_progress_s decides. 0 retries: the papers' skill.
+    retries: int = 3
+    retry_after_s: float = 12.0
+    retry_exclusion: float = 1.0e-3  # m, about twice the parts' clearances (0.5 mm)
+    retreat: float = 15e-3  # m
+    retreat_s: float = 2.0
+    retry_keep: float = 0.25
+    # The check by feel before success (docs/decisions.md, "Check by feel"): at the measured depth the
+    # set-point is moved verify_lateral along the estimated hole's +x, -x, +y, -y axes, then back, then pressed
+    # again, verify_s each. A part in a hole moves within its clearance, one beside it follows; a range of
+    # motion of verify_lateral or more fails the check, which counts as a stall (retry). Pushes go both ways
+    # because a one-way push from one side of the clearance to the other is the whole clearance. None: no
+    # check (the papers).
+    verify_lateral: float | None = 2e-3  # m
+    verify_s: float = 0.5
+    # ... and that it is at the bottom: the last press holds the measured orientation and lateral position
+    # (no side load, no tilting moment), `overshoot` below it; a part that sinks more than verify_sink was not
+    # at the bottom (friction in the walls can hold it where the estimate puts the floor), nor may it end the
+    # press tilted by goal_rotation_tolerance or more (wedged). Then the particles are spread again and the
+    # insertion goes on.
+    verify_sink: float = 1.0e-3  # m
+    # A stall at the last path point (retry_after_s without progress) within this estimated distance of the
+    # goal is checked by feel too before it counts as a failure: the part may be at the bottom with the
+    # estimate beside it. Only near the goal: a chamfered peg resting on the rim passes the check as well.
+    stall_check_within: float = 5e-3  # m
+    timeout_s: float = 120.0
+    overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
+    # Where the arm starts, relative to the first path point, in C (m). A camera needs the part away from the
+    # hole at the start (Pub. 4: the peg starts moving at step 25 and only then occludes the hole).
+    start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wait_steps: int = 0  # filter steps before the first command (Pub. 4: the peg starts moving at step 25)
+    init_from_camera: bool = True  # with a camera: particles along the ray of the first detection (Pub. 4 Sec. 6.2)
+    hist_range: float = 25e-3  # m, +- range of the sample-evolution histograms
+    hist_bins: int = 100
+
+    def __post_init__(self):
+        if isinstance(self.oscillation, dict):  # a scenario file's skill section
+            known = {"amplitude", "frequency"}
+            for k in self.oscillation:
+                if k not in known:
+                    raise ConfigError(f"oscillation.{k}", self.oscillation[k], "unknown (known: amplitude, frequency)")
+            object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
+        if not isinstance(self.oscillation, Oscillation):
+            raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
+        if self.strategy not in STRATEGIES:
+            raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
+        _positive(self, "command_rate_hz", "max_linear_velocity", "goal_tolerance", "no_progress_s", "timeout_s",
+                  "progress_m", "goal_rotation_tolerance", "goal_max_spread", "retry_after_s", "retreat", "retreat_s",
+                  "retry_exclusion", "verify_s", "verify_sink", "stall_check_within")
+        if not (np.isfinite(self.guide_force) and self.guide_force >= 0):
+            raise ConfigError("guide_force", self.guide_force, "must be a finite force >= 0 in N")
+        _null_or_positive(self, "force", "N", "approach_force", "free_force")
+        _null_or_positive(self, "length", "m", "touchdown_margin", zero_ok=True)
+        _null_or_positive(self, "rate", "Hz", "filter_rate_hz")
+        _null_or_positive(self, "length", "m", "verify_lateral")
+        for name in ("retries", "camera_recoveries"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ConfigError(name, v, "must be an integer >= 0")
+        if not 0.0 <= self.retry_keep <= 1.0:
+            raise ConfigError("retry_keep", self.retry_keep, "must be in [0, 1]")
+        if self.collapse_steps < 1:
+            raise ConfigError("collapse_steps", self.collapse_steps, "must be >= 1")
