@@ -1,7 +1,6 @@
 # Publication 5's round peg (79 mm in 80 mm, `round-peg-1mm`), locally guided from +-20 mm sideways, with the
 # settings of `flexasm experiment locally-guided --case round` (the reasons and measurements are in
-# src/flexasm/experiments/insertion_campaign.py, `locally_guided_cases`; tests/test_insert_skill.py keeps
-# the two the same).
+# docs/decisions.md; tests/test_insert_skill.py keeps the two the same).
 #
 #   flexasm insert --scenario docs/examples/round-peg-locally-guided.yaml --offset 10,-10,0
 name: round-peg-locally-guided
