@@ -30,7 +30,7 @@ from flexasm.robot.recording import (
     RobotInfo,
     Noise,
 )
-from flexasm.robot import recording as recording_module
+from flexasm.robot.recording import writer as recording_module
 from flexasm.robot.replay import ReplayRobot
 
 N = 7
