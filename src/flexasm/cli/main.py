@@ -81,7 +81,7 @@ def sim_run(
     """Run the scripted tilt-and-align insertion of a scenario in the MuJoCo workcell."""
     summary, trace = _run(scenario, parse_offset(offset), seed, record, show_progress=not as_json)
     if plot is not None:
-        from flexasm.sim.plots import plot_insertion
+        from flexasm.experiments.figures import plot_insertion
 
         plot_insertion(trace, summary, plot)
     if as_json:
@@ -126,7 +126,7 @@ def log_import(
     overwrite: bool = typer.Option(False, help="replace an existing recording folder"),
 ):
     """Convert a robot log (CSV or ROS 2 bag) into a flexasm recording."""
-    from flexasm.sim.logs import import_robot_log
+    from flexasm.experiments.logs import import_robot_log
 
     n = import_robot_log(source, out, scenario=scenario, topic=topic, overwrite=overwrite)
     typer.echo(f"wrote {out} ({n} measurements)")

@@ -1,4 +1,9 @@
-"""Import a real robot's log into a recording, with the sidecar of a known scenario."""
+"""Import a real robot's log into a recording, with the sidecar of a known scenario (`flexasm log import`).
+
+The conversion itself is `flexasm.robot.log_import`; this module adds what the
+scenario library knows (parts, grasp, nominal pose), which is why it sits above
+`flexasm.sim`.
+"""
 
 from __future__ import annotations
 
