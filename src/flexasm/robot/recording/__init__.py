@@ -24,7 +24,14 @@ from flexasm.robot.recording.layout import (
     META_FILE,
     VERSION,
 )
-from flexasm.robot.recording.meta import PART_ROLES, Noise, PartInfo, Rates, RecordingMeta, RobotInfo
+from flexasm.robot.recording.meta import (
+    PART_ROLES,
+    Noise,
+    PartInfo,
+    Rates,
+    RecordingMeta,
+    RobotInfo,
+)
 from flexasm.robot.recording.reader import MeasurementSequence, Recording
 from flexasm.robot.recording.writer import RecordingWriter
 

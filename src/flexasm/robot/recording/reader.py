@@ -18,7 +18,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from flexasm.errors import ConfigError, RecordingError
-from flexasm.robot.interface import CameraDetection, ImpedanceCommand, Measurement, Oscillation
+from flexasm.robot.interface import (
+    CameraDetection,
+    ImpedanceCommand,
+    Measurement,
+    Oscillation,
+)
 from flexasm.robot.recording.layout import (
     COMMANDS_FILE,
     GROUND_TRUTH_FILE,
