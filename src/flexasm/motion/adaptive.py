@@ -36,7 +36,7 @@ class LocallyGuidedGenerator:
     r_m: radius of the neighbourhood B_m around the estimated hole position (eq. 1; Publication 5
     uses the Euclidean distance of the positions only). f: weight of the rotation in the task-specific
     distance (eq. 3), m/rad. Publication 5 tuned both by hand and gives no values; ours are in
-    `InsertConfig` with how they were chosen.
+    `InsertConfig` with their reasons.
     """
 
     r_m: float = 5e-3
@@ -50,11 +50,9 @@ class LocallyGuidedGenerator:
     lead: float = 0.0
     # Not in the papers: the step starts from the measured position with the estimated target's orientation
     # (`H_BC-hat H_CT`), not the measured one. Eq. 9 from the measured pose never turns a part back: each set-
-    # point keeps the tilt a contact gave it, and the next contact adds to it (traced, session 15, realtime,
-    # the profile locally guided at (4, 3) mm: it stood on the fixture beside the slot and tilted 0.1 deg a
-    # second, to 4.8 deg after 27 s; the failed runs ended 4-8 deg off). It is no better: held, that grid
-    # (realtime) 11/20 (43.4 s; every failure on the fixture's top, 0.03-0.14 deg) against 14/20 (27.8 s) from
-    # the measured pose, so off by default. False: eq. 9 as printed.
+    # point keeps the tilt a contact gave it, and the next contact adds to it. Holding the orientation does
+    # not insert more of the profile's locally guided grid, so it is off by default (docs/decisions.md,
+    # "Orientation of the local step"). False: eq. 9 as printed.
     hold_orientation: bool = False
 
     def __post_init__(self):
@@ -94,8 +92,8 @@ class LocallyGuidedGenerator:
 
         Falls back to the estimate's own target `H_BC-hat H_CT` when no particle is near the estimate
         (a multi-modal cloud), which is COMPUTENEXTMOTION of Alg. 6, but at most r_m from the measured pose
-        like the local step: the goal itself lies at the hole's bottom, and a set-point there pressed the round
-        peg onto the top face with 180 N (measured; 60 mm at 3000 N/m).
+        like the local step: the goal itself lies at the hole's bottom, and a set-point there presses the round
+        peg onto the top face with 180 N (60 mm at 3000 N/m).
         """
         H_BCs = self.best_hypothesis(H_BC_hat, H_BC_i, H_CT, H_BD)
         if H_BCs is None:
@@ -137,32 +135,30 @@ class AdaptivePathExecutor:
     stall_m: float = 0.5e-3
     stall_rad: float = np.deg2rad(0.5)
     # True for a moving hole: the peg that follows a carried hole never stalls in the base frame (2 mm/s
-    # is 2 mm per stall_s; measured: stuck at T-bar's push point for 20 s, every run), so the rule watches
-    # the progress relative to the estimated hole instead: stalled when the distance to the point being
-    # approached (in tolerances, in the estimate's frame) has not come below its best by stall_m for
-    # stall_s. Not the relative pose itself: along what the contact leaves unobserved a moving part's
-    # estimate random-walks by more than stall_m a second, so a jammed peg "moves" relative to it
-    # (measured, round-in-square: the tilted peg jammed on the far rim for 20 s, its estimated y wandering
-    # +-5 mm, never stalled, `no_progress` in 2 of 2 static runs). With this rule (session 18, realtime, 3 runs
-    # per pair, Publication 4's offsets): 2 mm/s 9/9 against 6/9 (round-in-square 3/3 against 0/3 in every
-    # session before), 10 mm/s 5/9 (1/3, 3/3, 1/3) against 4/9 (1/3, 0/3, 3/3) the session before.
+    # is 2 mm per stall_s, so it stays at T-bar's push point), so the rule watches the progress relative to
+    # the estimated hole instead: stalled when the distance to the point being approached (in tolerances, in
+    # the estimate's frame) has not come below its best by stall_m for stall_s. Not the relative pose
+    # itself: along what the contact leaves unobserved a moving part's estimate random-walks by more than
+    # stall_m a second, so a jammed peg "moves" relative to it and never stalls (docs/decisions.md, "Stall
+    # rule relative to the estimate").
     stall_relative: bool = False
     # flexasm's additions, for time. take_reached: in free space, every point already within d_T,max /
     # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm
     # to 10 mm/s; the set-point then leads the measured pose by up to d_T,max plus one point).
     # walk_blocked: after a stall, the following points that lie no farther from the measured pose (in
     # tolerances) than the one it stalled at are taken one per cycle while the part stays stuck (moves less
-    # than stall_m a cycle). Measured, round peg at T-bar's push: 1 s on each 2 mm point back to the axis,
-    # 8 s in all, the peg jammed at 10 deg the whole time (off by default: `InsertConfig.walk_blocked`).
+    # than stall_m a cycle). With the round peg at T-bar's push it spends 1 s on each 2 mm point back to the
+    # axis, 8 s in all, the peg jammed at 10 deg the whole time, so it is off by default
+    # (`InsertConfig.walk_blocked`).
     # False, False: Alg. 6 as printed.
     take_reached: bool = True
     walk_blocked: bool = False
     # take_reached on the path's last straight run (T-bar's push along the hole axis) in contact too: a part
-    # that reaches those points slides along the walls, and pointing one 2 mm point ahead per cycle held it to
-    # 10 mm/s (measured: the round peg's 60 mm in 6 s, contact forces 5-30 N of the walls' rubbing). A part
-    # that does not follow (on the top face beside the hole) reaches none of them, so nothing changes there.
-    # Elsewhere in contact one point per cycle (taken on the way across the profile fixture's top face, it
-    # ended 3.4 mm beside the slot, measured session 7).
+    # that reaches those points slides along the walls, and pointing one 2 mm point ahead per cycle holds it
+    # to 10 mm/s. A part that does not follow (on the top face beside the hole) reaches none of them, so
+    # nothing changes there. Elsewhere in contact one point per cycle: points taken at once on the way across
+    # the profile fixture's top face leave the profile beside the slot (docs/decisions.md, "Taking reached
+    # path points").
     take_reached_final: bool = True
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule
@@ -234,16 +230,16 @@ class AdaptivePathExecutor:
 
     def press(self) -> None:
         """Go to the last point at once (at the estimated goal: the points between it and the press below the
-        bottom would each wait for the stall rule; measured 2-3 s on the round peg)."""
+        bottom would each wait for the stall rule, 2-3 s on the round peg)."""
         self.l = len(self.path) - 1
         self._anchor, self._blocked, self._best = None, None, None
 
     def remaining(self, H_BC_hat: np.ndarray, H_BD: np.ndarray) -> float:
         """The estimated way still to go (m): from D to the point being approached, then along the path to its
         end (translations). The skill's measure of progress: a part that walks the path moves closer to the
-        goal along it even where it does not approach the goal itself (measured: the profile walking T-bar's
-        10 mm back across the fixture's entrance at 1 mm/s, 100 mm above the goal, changed its goal distance
-        by 0.4 mm in 12 s). Taking a point never increases it (triangle inequality); with a one-point path it
+        goal along it even where it does not approach the goal itself (the profile walking T-bar's 10 mm back
+        across the fixture's entrance at 1 mm/s, 100 mm above the goal, changes its goal distance by 0.4 mm
+        in 12 s). Taking a point never increases it (triangle inequality); with a one-point path it
         is the distance to the goal."""
         H_CD_hat = se3.inv(H_BC_hat) @ H_BD
         return float(np.linalg.norm(H_CD_hat[:3, 3] - self.path.H_CD[self.l][:3, 3]) + self._to_end[self.l])
