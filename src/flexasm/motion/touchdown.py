@@ -5,7 +5,7 @@ sideways to its second, so that the part's lowest point dips into the opening an
 wall. Written for the +-5 mm left after vision, it lets the lowest point of Publication 5's round peg
 meet the entrance 32.7 mm from the estimated axis, 7 mm inside the 40 mm rim: with the hole 10-20 mm
 beyond the estimate in -x the point lands on the top face, T-bar's push slides it further out, and the
-whole x = -20 mm column of the grid failed (session 10: 1 of 5, against 5 of 5 at x = +10 and +20 mm).
+x = -20 mm column of Publication 5's round grid fails (docs/decisions.md, "Touchdown lead").
 `touchdown_lead` moves the first point back along the first segment until the lowest point meets the
 entrance plane inside the opening for every hole position of the prior's box (its worst corner), with a
 margin for the arc of the tilted bottom that must clear the rim too.
@@ -20,7 +20,7 @@ from flexasm.motion.path import ObjectCentricPath
 
 # m: the lowest point must meet the entrance this far inside the rim. A round peg tilted 10 deg rests on
 # the arc of its bottom within 2 mm of the lowest point, +-45 deg around it, so the arc, not the point,
-# must clear the rim (session 10, traced: a point 2 mm inside caught the rim and stayed on the top face).
+# must clear the rim: with the point 2 mm inside, the arc catches the rim and stays on the top face.
 TOUCHDOWN_MARGIN = 5e-3
 
 
