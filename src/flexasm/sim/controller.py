@@ -31,8 +31,9 @@ class ControllerConfig:
     force_limit: float = 200.0  # N, contact force that stops the motion (KUKA-style collision stop)
     # Hz, the stop watches the contact force low-passed at this cut-off (first order; None: each 1 ms
     # physics step). A collision stop acts on filtered force estimates, and MuJoCo's stiff contacts give
-    # single-step impact spikes (measured: 251 N for 1 ms, between 18 N before and 0 N after, when the
-    # profile's edge dropped off the fixture's top face) that stopped 6 of 20 profile runs. flexasm's choice.
+    # single-step impact spikes (251 N for 1 ms, between 18 N before and 0 N after, when the profile's edge
+    # drops off the fixture's top face) that would stop the motion. flexasm's choice (docs/decisions.md,
+    # "Low-pass of the collision stop").
     force_limit_hz: float | None = 50.0
 
     def __post_init__(self):

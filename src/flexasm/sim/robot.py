@@ -166,7 +166,7 @@ class SimRobot:
         if d.nefc:
             mujoco.mj_mulJacTVec(m, d, self._qfrc, np.where(contact_rows, d.efc_force, 0.0))
         else:  # mj_mulJacTVec leaves its output untouched without constraint rows (MuJoCo 3.x): a free arm
-            # reported the torques of its last contact, up to 57 N at D, until the next one (session 14)
+            # would report the torques of its last contact, up to 57 N at D, until the next one
             self._qfrc[:] = 0.0
         tau = self._qfrc[wc.dof_ids].copy()
         # cfrc_ext: (torque, force) on the body about the subtree com of its root body.
