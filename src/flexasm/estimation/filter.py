@@ -95,10 +95,9 @@ class ParticleFilter:
     # Adaptive tempering (not in the dissertation): an update that would leave an ESS below ess_floor * N
     # uses the likelihood raised to the largest power beta < 1 that keeps it there. The likelihood counts the
     # measurements of one standing contact, 33 a second, as independent and the contact model as exact, so a
-    # single step can be sharper than N particles can represent: at the moving hole's first touch the true
-    # pose scores -17.9 (the 3 mm point shell misses the edge in contact by 0.4 mm), the few particles in a
-    # 0.03 mm shell of the right penetration score 0 and the ESS fell from ~200 to 1, after which the cloud's
-    # spread across the face (what the touch did not observe) was gone. None: the dissertation's update.
+    # single step can be sharper than N particles can represent: it leaves the few particles in a thin shell
+    # of the right penetration and loses the cloud's spread across the face, which the touch does not observe
+    # (docs/decisions.md, "Adaptive tempering (ESS floor)"). None: the dissertation's update.
     ess_floor: float | None = None
     # A static state's memory of past contacts (`memory.ContactMemory`): the propagation's moves become
     # Metropolis-Hastings steps against it. None: the dissertation's filter.

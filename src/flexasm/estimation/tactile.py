@@ -298,8 +298,8 @@ class TactileLikelihood:
     virtual contact force f, acting at the same point Q, with |t| <= mu |f|, chosen to explain the
     measured torques best (the friction force of a sticking or slowly sliding contact is unknown within
     its cone). Without it a hypothesis must explain a peg's friction against a face it slides over by a
-    wall in front of the peg, and one that moves with the peg does so at every step (measured: the
-    moving-hole estimate ran away by 110-230 mm).
+    wall in front of the peg, and one that moves with the peg does so at every step, so the estimate of a
+    moving hole runs away (docs/decisions.md, "Coulomb friction in the likelihood").
     """
 
     evaluator: ContactEvaluator
@@ -522,12 +522,11 @@ def project_out_of_contact(evaluator: ContactEvaluator, x: np.ndarray, measureme
     """The point estimate x moved, in position only, out of the penetration that explains the measured force.
 
     A hypothesis explains a measured contact force f by a penetration |f| / k_C (eq. 3.18): pressed with
-    25 N at k_C = 25 kN/m the estimate sits 1 mm inside the real surface (measured on the sliding hole:
-    a mean error of (0.07, -0.44, +1.11) mm, along the forces). Real parts do not interpenetrate, so the
-    estimate is moved by the deepest penetration d along the model's force direction (D's way out of C),
-    a few times for contacts on several faces, in all by at most |f_measured| / k_C: a penetration that a
-    rotation error of the estimate causes is no bias of the force (measured: the square hole turned by
-    M_r, unbounded steps overshot by 0.7 mm). The particles are not changed: the likelihood needs them.
+    25 N at k_C = 25 kN/m the estimate sits 1 mm inside the real surface. Real parts do not
+    interpenetrate, so the estimate is moved by the deepest penetration d along the model's force direction
+    (D's way out of C), a few times for contacts on several faces, in all by at most |f_measured| / k_C: a
+    penetration that a rotation error of the estimate causes is no bias of the force (docs/decisions.md,
+    "Point estimate out of the penetration"). The particles are not changed: the likelihood needs them.
     """
     x = np.array(x, dtype=float)
     q = measurement.q
