@@ -117,7 +117,7 @@ class ConstantVelocity:
     `stop_rate` (1/s, not in Publication 4): a moving part may stop. Each particle's velocity is set to zero
     with probability 1 - exp(-stop_rate T) per step, a jump process beside the random walk: a carried part
     that stops while the arm hides it from the camera leaves the constant-velocity prior running on at its
-    last speed (measured: 10 mm/s for 10 s, then standing; the estimate overshot by 20-60 mm), whereas
+    last speed, so the estimate overshoots (docs/decisions.md, "Stops and starts of a moving part"), whereas
     with stops the cloud spreads between "still moving" and "stopped since" until touch or a detection
     tells them apart. 0: the paper's model.
 
@@ -126,11 +126,9 @@ class ConstantVelocity:
     > 0) is drawn uniformly within +-max_speed with probability 1 - exp(-start_rate T) per step, in steps
     whose measurement brings a camera detection only: a start is a hypothesis that the same step's image
     weighs. Without an image nothing tells a started particle from the others, and starts would only blur
-    the estimate of a hidden part (measured, starts in every step at 0.5/s: the estimate's speed fell from
-    9.3 to 1.7 mm/s within 3 s of the arm hiding the hole, which went on at 10 mm/s). The random walk alone
-    cannot follow a part that starts at 10 mm/s: from rest it reaches sqrt(steps) x sigma (measured: the
-    carried hole's estimate at 3-5 mm/s after 5 s of detections, the hole 50-74 mm ahead of it once the arm
-    hid it). 0: no starts.
+    the estimate of a hidden part. The random walk alone cannot follow a part that starts at 10 mm/s: from
+    rest it reaches sqrt(steps) x sigma (docs/decisions.md, "Stops and starts of a moving part"). 0: no
+    starts.
     """
 
     sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
@@ -194,8 +192,8 @@ class ForceProjection:
     Not in the dissertation. With a stiff virtual contact (k_C = 400 kN/m) the hypotheses that explain
     the measured torques lie in a shell ~0.03 mm thick around the contact surface (a torque error of
     sigma_tau at a 0.5 m lever is 10 N, 0.025 mm of penetration), thinner than the diffusion step
-    (0.1 mm): most diffused particles fall off it, ESS drops to ~50 of 320 and the cloud keeps one mode
-    (measured on the profile fixture). The force on D is observable directly, `f = (J_D^T)^+ tau_ext`;
+    (0.1 mm): most diffused particles fall off it and the cloud keeps one mode (docs/decisions.md, "Force
+    projection"). The force on D is observable directly, `f = (J_D^T)^+ tau_ext`;
     a particle whose virtual contact pushes along the unit direction u (in D) at penetration d is moved
     by (d* - d) along u, seen in Cbar, with d* = max(0, u . f) / k_C: one Newton step onto the shell
     (exact for a flat face). Free particles and steps above `max_step` are left alone / clipped.
@@ -233,8 +231,8 @@ class ContactGated:
 
     Not in the papers, which search at every step. In free space the search has nothing to find, yet the
     bridge test moves particles by up to half its 6 mm draws per step; while the peg chases the estimate,
-    every hypothesis under the peg dies and the moves carry the survivors ahead of it (measured on the
-    moving hole: the estimate fled the peg at ~20 mm/s to the 150 mm travel bound).
+    every hypothesis under the peg dies and the moves carry the survivors ahead of it, so the estimate flees
+    the peg (docs/decisions.md, "Search only in contact").
     """
 
     search: object  # GaussianSampler or BridgeTest
