@@ -95,9 +95,9 @@ class Silhouette:
     """What the arm's side of the scene hides from the camera: the convex hull of the held part's points
     projected, together with the same points lifted `column` along B's z (the gripper and the arm above the
     part, which the camera sees above it). A feature of radius r is hidden when its image disc
-    (r f / depth) comes within `margin_px` of the hull: the detector then finds no whole opening (measured:
-    the rendered detector loses the round hole when the peg's image touches its rim, the peg 60 mm beside
-    it and 100 mm above, well outside Publication 4's 100 px disc)."""
+    (r f / depth) comes within `margin_px` of the hull: the detector then finds no whole opening (the
+    rendered detector loses the round hole when the peg's image touches its rim, the peg 60 mm beside it
+    and 100 mm above, well outside Publication 4's 100 px disc)."""
 
     points_D: np.ndarray  # (K, 3) the held part's points in D (its convex hull's vertices suffice)
     feature_radius: float  # m, the radius of the detected opening
@@ -140,8 +140,8 @@ class VisualLikelihood:
     projects into the image farther than `miss_px` from D's projection (nearer,
     the held part and the arm may hide it) gets likelihood `p_miss`, the
     detector's rate of missing a visible hole. Without it nothing but the contacts
-    holds a moving-part estimate while the peg hides the hole (measured: runaways
-    of 100-230 mm in the moving-hole experiment).
+    holds a moving-part estimate while the peg hides the hole (docs/decisions.md,
+    "Negative information from images").
     """
 
     camera: PinholeCamera
@@ -152,9 +152,9 @@ class VisualLikelihood:
     miss_px: float = 200.0  # px, twice the occlusion radius
     # "particle": the paper's rule, a particle near D's projection gets 1 even when the hole is seen far
     # from the peg; such particles are immune to the camera, and a cloud that moves along with the peg
-    # cannot be corrected (measured: the moving-hole runaways). "detection": the rule decides whether
-    # the detection is trusted: one within occlusion_px of D's projection (the peg may cut the hole) is
-    # ignored, any other weighs every particle (there is one hole, and it was seen there).
+    # cannot be corrected (docs/decisions.md, "Occlusion rule per detection"). "detection": the rule
+    # decides whether the detection is trusted: one within occlusion_px of D's projection (the peg may cut
+    # the hole) is ignored, any other weighs every particle (there is one hole, and it was seen there).
     occlusion_rule: str = "particle"
     # Negative information: None, a particle farther than miss_px from D's projection counts as seen; a
     # `Silhouette`, one whose opening the held part's and the arm's image leaves whole counts as seen.
@@ -236,9 +236,9 @@ class SensorResetting:
     """A propagation stage: replace a share of the particles by samples along the ray of a detection that no
     particle explains (sensor-resetting localisation, Lenser and Veloso 2000; not in Publication 4).
 
-    A particle filter whose whole cloud has moved away from a part (measured in the moving-hole runs: the
-    estimate and the arm chasing it 100-230 mm off) cannot come back by reweighting alone, however clearly
-    the camera sees the part elsewhere. When no particle's hole centre projects within `gate_px` of the
+    A particle filter whose whole cloud has moved away from a part cannot come back by reweighting alone,
+    however clearly the camera sees the part elsewhere (docs/decisions.md, "Sensor resetting along the
+    detection's ray"). When no particle's hole centre projects within `gate_px` of the
     detection, `share` of the particles (drawn at random, velocities kept) are placed on the detection's ray
     (`init_along_ray`, heights uniform in `z_B`); the likelihood of the same step then weighs them.
     """
