@@ -4,7 +4,7 @@ Not in the dissertation. Its filter (Alg. 1) moves every particle at every step,
 by the search samplers (the Gaussian sampler, the bridge test: jumps of up to half a 6 mm draw), and
 only the current measurement judges where a particle lands. For a static hole that is forgetting: a
 region that earlier contacts excluded is open again as soon as the peg has moved on and the current
-contact says nothing about it. Traced on Publication 5's round grid (T-bar, hole 20 mm off): the tilted
+contact says nothing about it. On Publication 5's round grid (T-bar, hole 20 mm off) the tilted
 peg's lowest point lands on the top face, which excludes every hole position that would have put the
 point over the opening; the path slides the point on, the bridge test refills the excluded region, the
 estimate drifts 10 mm the wrong way and the path repeats the miss.

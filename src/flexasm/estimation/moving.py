@@ -84,9 +84,8 @@ TWIST_LENGTH = 0.1  # m: the length that weighs an angular velocity against a li
 def _capped(t_c: np.ndarray, t_D: np.ndarray) -> np.ndarray:
     """Compensation twists (n, 6) scaled down to no more than the held part's own twist t_D (norm with
     TWIST_LENGTH): a pushed part does not move faster than what pushes it. Eq. 25's factor
-    (t.w) / (t^T C^T w) grows without bound as C t turns orthogonal to w; unbounded, it threw samples of
-    the round hole 0.1-0.5 m away in 6 of 20 runs at N >= 1000 with the peg lifted off the floor
-    (measured, `experiments.sliding_workpiece`)."""
+    (t.w) / (t^T C^T w) grows without bound as C t turns orthogonal to w; unbounded, it throws samples
+    far from the hole (docs/decisions.md, "Capped compensation twist")."""
     def norm(t):
         return np.sqrt(np.sum(t[..., :3] ** 2, axis=-1) + TWIST_LENGTH**2 * np.sum(t[..., 3:] ** 2, axis=-1))
 
