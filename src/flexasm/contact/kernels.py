@@ -3,7 +3,7 @@
 Precision: the voxel grid is float32 (4 bytes a grid point; the distances it
 holds are accurate to ~1e-8 m, far below a voxel); everything else is float64
 (points, poses, interpolation weights, sums): scalar float64 costs the same as
-float32 here, and the float32 interpolation measured only 5 % faster. With
+float32 here, and the float32 interpolation is only 5 % faster. With
 `fastmath` the kernels reorder sums; they agree with the plain-numpy
 reference (`reference.py`) to ~1e-11 m, and the tests allow 1e-9 m.
 

@@ -170,8 +170,9 @@ SHARP_EDGE_DEG = 30.0  # dihedral angle above which an edge is sampled by `_edge
 def _edge_points(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Points every `spacing` along the mesh's sharp edges (faces meeting at more than SHARP_EDGE_DEG), with
     the normalised sum of the two faces' normals. An edge-on-edge contact (a chamfer's rim on a wall's top
-    edge) touches the surface sampling only where a point happens to lie: measured on the square peg at
-    3 mm spacing, the model left a 0.40 mm gap where the simulator had the parts in contact with 55 N."""
+    edge) touches the surface sampling only where a point happens to lie: on the square peg at 3 mm
+    spacing, the surface sampling alone leaves a 0.40 mm gap where the simulator has the parts in contact
+    with 55 N."""
     angles = np.rad2deg(np.asarray(mesh.face_adjacency_angles))
     sharp = angles > SHARP_EDGE_DEG
     edges = np.asarray(mesh.face_adjacency_edges)[sharp]

@@ -193,8 +193,8 @@ class SdfLibraryContact:
     One `signed_distance` call for all points of all poses of a batch: libigl
     builds its AABB tree and winding-number hierarchy per call, so one call is
     the fastest way through its public API (per pose calls rebuild them).
-    Faster variants measured here and not used: the pseudonormal sign (~1.8x,
-    but not a winding-number sign) and finite distance bounds (~5x, but every
+    Faster variants that are not used: the pseudonormal sign (~1.8x, but
+    not a winding-number sign) and finite distance bounds (~5x, but every
     point beyond them comes back NaN, deep penetrations included, so the state
     is lost); the fast winding number is slower on these small meshes.
     """
