@@ -17,8 +17,8 @@ socket, as in all AutoMate assemblies):
   top face that far from the flange on D's axis, as if held by a gripper's
   fingers (not modelled as geometry). The scenarios' default grasp (top face on
   the flange) fails for short plugs: the iiwa model's link-7 collision capsule
-  reaches 30 mm below the flange and lands on the socket (measured on 00007: a
-  19.8 mm cap, stuck 10 mm above the socket, no progress).
+  reaches 30 mm below the flange and lands on the socket (assembly 00007, a
+  19.8 mm cap: the plug stops 10 mm above the socket, no progress).
 - T, the goal of D in C: where D is in the assembled pose, a pure translation
   (0, 0, -depth) with depth = socket top - plug tip (it is the assembled pose
   H_MD = I expressed in these frames: H_CT = H_MC^-1 H_MD_goal).
@@ -64,7 +64,7 @@ UNCERTAINTY = Uncertainty("uniform", (POSITION_HALF_WIDTH,) * 3, (ROTATION_HALF_
 ESTIMATOR = replace(PUB5_ESTIMATOR, voxel_size=automate_report.RESOLUTION, point_spacing=automate_report.SPACING)
 GRASP_STANDOFF = 0.05  # m, flange to the plug's top face (see the module doc)
 FIT_TOLERANCE = 0.2e-3  # m, as InsertPart.check: deeper than this at the goal, the plug does not fit
-NO_GOAL = "none yet: the first measurement of generality (issue 6, item 5)"
+NO_GOAL = "none: a measure of generality (issue 6, item 5)"
 
 
 def coacd_cache() -> Path:

@@ -40,7 +40,7 @@ SUCCESS_MM = 1.0
 
 # Fixture displacements of the five recordings (mm). Lateral offsets stay inside the 0.5 mm clearance
 # of the slot ridges: the fixture has no chamfer, so the open-loop insertion absorbs no more than that
-# (measured: 0.4 mm in y fails with the oscillation overlay on); along the insertion axis z any offset works.
+# (0.4 mm in y fails with the oscillation overlay on); along the insertion axis z any offset works.
 # Every offset lies inside the prior box (checked): a prior that excludes the truth cannot be recovered from.
 RECORDING_OFFSETS_MM = (
     (0.3, -0.2, 3.0),

@@ -48,7 +48,7 @@ PAPER = {
 FILTER_EVERY = 5  # 0.15 s filter cycle on 33 Hz measurements (Publication 3)
 # The peg's clearance above the hole's floor during the motion (`record(lift=...)`). Pressed on the floor
 # (0, the default grid), the ~30 N it carries observe the axis, so pure diffusion cannot lose the hole
-# along it, and the floor's friction turned the round hole 7 of the peg's 10 deg in M_c (measured), which
+# along it, and the floor's friction turns the round hole 7 of the peg's 10 deg in M_c, which
 # a frictionless twist space cannot know. Lifted by 5 mm after one second on the floor, no force acts
 # along the axis during the motion, as in Publication 3's Fig. 10 ("there is no force in this direction").
 FIG10_LIFT = 0.005  # m

@@ -255,7 +255,7 @@ def _add_planar_joints(body: mujoco.MjsBody, motion: Sliding) -> None:
                            frictionloss=(motion.rot_friction if rot else motion.friction) if free else 0.0,
                            damping=motion.damping * (0.01 if rot else 1.0))
         # MuJoCo's dry friction is a soft constraint; stiff settings keep the creep under a sub-threshold
-        # push small (tested: under 0.1 mm in 1.5 s at 60 % of the friction force).
+        # push small (the creep stays under 0.1 mm in 1.5 s at 60 % of the friction force).
         j.solref_friction = [0.002, 1.0]
         j.solimp_friction = [0.99, 0.999, 0.001, 0.5, 2.0]
 
