@@ -1,1 +1,1 @@
-"""Particle filter for contact sensing (issue: Tactile particle filter). Not built yet."""
+"""Particle filter for contact sensing: state spaces, propagation, tactile and visual likelihoods."""

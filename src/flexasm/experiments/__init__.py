@@ -1,1 +1,1 @@
-"""Reproductions of the publications' experiments. Not built yet."""
+"""Reproductions of the publications' experiments (simulated) and benchmarks."""

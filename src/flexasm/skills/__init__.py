@@ -1,1 +1,1 @@
-"""Object-centric robot skills (issue: Adaptive insertion skills). Not built yet."""
+"""Object-centric robot skills: scripted and adaptive insertion."""
