@@ -236,7 +236,7 @@ def _pub4_sensor(inst, wc) -> CameraSensor:
 
 
 @pytest.mark.parametrize("name, D_C_mm", [
-    ("square-peg", (-47.0, -33.0, 36.0)),  # the peg's image over the far rim (session 24's lost opening)
+    ("square-peg", (-47.0, -33.0, 36.0)),  # the peg's image over the far rim: the blob detector alone loses the opening
     ("square-peg", (0.0, -20.0, 20.0)),  # half the opening behind the peg
     ("round-peg", (-30.0, -20.0, 30.0)),
     ("round-in-square", (-20.0, 0.0, 20.0)),

@@ -3,7 +3,7 @@
 Oracles: `contact_spaces` (SVD per set) for the batched twist spaces, a plain-numpy Gram matrix for the
 `wrench_grams` kernel, `ContactModel.contact_set` and `reference.contact_set` (no culling) per pose for the
 batched contact sets, and `ConstraintBased._propagate_reference` (one contact set and twist space per
-sample, the implementation before the batching) for `ConstraintBased.propagate`.
+sample, the unbatched reference) for `ConstraintBased.propagate`.
 """
 
 import numpy as np

@@ -336,7 +336,7 @@ def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():
     fixture 16 mm further, the profile on the other wall) explains the force as well, only its moment (18 N at
     ~16 mm from D, 0.3 Nm) differs. With the locally guided profile's sigma_tau = 1 Nm (twice the simulated
     joint noise) the truth wins by ~0.08 nats a measurement, e^2 and more within the 1.8 s here; at the papers'
-    5 Nm by a hundredth of that (session 20: the failed runs of that grid held the mirror image for 60 s)."""
+    5 Nm by a hundredth of that (too little: at 5 Nm a run of that grid can hold the mirror image for 60 s)."""
     inst, robot, standing = _stand_on_one_wall()
     assert len(standing) > 30, "the profile did not stand on the wall"
     cfg = EstimatorConfig(contact_application="pressure")

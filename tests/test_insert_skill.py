@@ -41,7 +41,7 @@ def test_adaptive_tilt_and_align_inserts_the_profile_into_a_displaced_fixture():
 def test_a_stall_at_the_goal_is_checked_by_feel_and_succeeds_when_the_part_is_in():
     """The estimate's own goal criterion cannot end this run (a spread of 1 nm): the part reaches the bottom,
     stalls there, and the check by feel, not a retry, finds it in the hole. (At (1.5, -1) mm the first attempt
-    jams at the entrance since the free arm's torques are zero, session 14; it succeeds after a retry.)"""
+    jams at the entrance; it succeeds after a retry.)"""
     cfg = InsertConfig(strategy="tilt-and-align", goal_max_spread=1e-9, retries=0, timeout_s=90.0)
     run, _, _ = run_insertion("profile-fixture", (1.5, 1.0, 0.0), cfg, Uncertainty("uniform", (3e-3, 3e-3, 3e-3)),
                               timing=TimingMode.LOCKSTEP)
