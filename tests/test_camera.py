@@ -226,7 +226,7 @@ def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
 
 def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
     """Without touch the bridge test's contact states are no evidence: it would put the hole wherever the
-    peg fits (measured: the estimate followed the peg 30 mm off). Vision alone propagates by constant
+    peg fits (the estimate follows the peg 30 mm off). Vision alone propagates by constant
     velocity and diffusion only; with touch the bridge test moves particles out of invalid poses."""
     from dataclasses import replace
 

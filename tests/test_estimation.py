@@ -183,7 +183,7 @@ def test_narrow_passage_offsets_lie_in_the_prior_box():
 
 
 def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
-    """Without a bound a static estimate ran away by 161 mm on the profile grid (Gaussian prior)."""
+    """Without a bound a static estimate runs away by 161 mm on the profile grid (Gaussian prior)."""
     from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
     from flexasm.estimation.tactile import BoxSupport
     from flexasm.geometry import parts, se3
