@@ -141,7 +141,7 @@ class VisualLikelihood:
     the held part and the arm may hide it) gets likelihood `p_miss`, the
     detector's rate of missing a visible hole. Without it nothing but the contacts
     holds a moving-part estimate while the peg hides the hole (docs/decisions.md,
-    "Negative information from images").
+    "Negative visual information and sensor resetting").
     """
 
     camera: PinholeCamera
@@ -152,7 +152,7 @@ class VisualLikelihood:
     miss_px: float = 200.0  # px, twice the occlusion radius
     # "particle": the paper's rule, a particle near D's projection gets 1 even when the hole is seen far
     # from the peg; such particles are immune to the camera, and a cloud that moves along with the peg
-    # cannot be corrected (docs/decisions.md, "Occlusion rule per detection"). "detection": the rule
+    # cannot be corrected (docs/decisions.md, "Occlusion rule for detections"). "detection": the rule
     # decides whether the detection is trusted: one within occlusion_px of D's projection (the peg may cut
     # the hole) is ignored, any other weighs every particle (there is one hole, and it was seen there).
     occlusion_rule: str = "particle"
@@ -237,8 +237,7 @@ class SensorResetting:
     particle explains (sensor-resetting localisation, Lenser and Veloso 2000; not in Publication 4).
 
     A particle filter whose whole cloud has moved away from a part cannot come back by reweighting alone,
-    however clearly the camera sees the part elsewhere (docs/decisions.md, "Sensor resetting along the
-    detection's ray"). When no particle's hole centre projects within `gate_px` of the
+    however clearly the camera sees the part elsewhere (docs/decisions.md, "Negative visual information and sensor resetting"). When no particle's hole centre projects within `gate_px` of the
     detection, `share` of the particles (drawn at random, velocities kept) are placed on the detection's ray
     (`init_along_ray`, heights uniform in `z_B`); the likelihood of the same step then weighs them.
     """

@@ -97,7 +97,7 @@ class ParticleFilter:
     # measurements of one standing contact, 33 a second, as independent and the contact model as exact, so a
     # single step can be sharper than N particles can represent: it leaves the few particles in a thin shell
     # of the right penetration and loses the cloud's spread across the face, which the touch does not observe
-    # (docs/decisions.md, "Adaptive tempering (ESS floor)"). None: the dissertation's update.
+    # (docs/decisions.md, "Adaptive tempering"). None: the dissertation's update.
     ess_floor: float | None = None
     # A static state's memory of past contacts (`memory.ContactMemory`): the propagation's moves become
     # Metropolis-Hastings steps against it. None: the dissertation's filter.

@@ -85,7 +85,7 @@ def _capped(t_c: np.ndarray, t_D: np.ndarray) -> np.ndarray:
     """Compensation twists (n, 6) scaled down to no more than the held part's own twist t_D (norm with
     TWIST_LENGTH): a pushed part does not move faster than what pushes it. Eq. 25's factor
     (t.w) / (t^T C^T w) grows without bound as C t turns orthogonal to w; unbounded, it throws samples
-    far from the hole (docs/decisions.md, "Capped compensation twist")."""
+    far from the hole (docs/decisions.md, "Fig. 10 lift and the capped compensation twist")."""
     def norm(t):
         return np.sqrt(np.sum(t[..., :3] ** 2, axis=-1) + TWIST_LENGTH**2 * np.sum(t[..., 3:] ** 2, axis=-1))
 

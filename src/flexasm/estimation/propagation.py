@@ -232,7 +232,7 @@ class ContactGated:
     Not in the papers, which search at every step. In free space the search has nothing to find, yet the
     bridge test moves particles by up to half its 6 mm draws per step; while the peg chases the estimate,
     every hypothesis under the peg dies and the moves carry the survivors ahead of it, so the estimate flees
-    the peg (docs/decisions.md, "Search only in contact").
+    the peg (docs/decisions.md, "Alternatives that measure no better").
     """
 
     search: object  # GaussianSampler or BridgeTest

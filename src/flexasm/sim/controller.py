@@ -33,7 +33,7 @@ class ControllerConfig:
     # physics step). A collision stop acts on filtered force estimates, and MuJoCo's stiff contacts give
     # single-step impact spikes (251 N for 1 ms, between 18 N before and 0 N after, when the profile's edge
     # drops off the fixture's top face) that would stop the motion. flexasm's choice (docs/decisions.md,
-    # "Low-pass of the collision stop").
+    # "Force limit on the filtered force").
     force_limit_hz: float | None = 50.0
 
     def __post_init__(self):

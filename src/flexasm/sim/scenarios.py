@@ -82,8 +82,7 @@ SCENARIOS: dict[str, Scenario] = {
         # Publication 5 Table I (and Publication 3): 79 mm, depth 60 mm, clearance 1 mm. T-bar pushes 10 mm
         # below the entrance: at Publication 4's 2 mm the tilted peg, whose bottom still rests on the rim
         # beside the far wall when the hole lies to the side of the slide, is lifted over the far rim by the
-        # push (35 N sideways against 14 N down, over its 2 mm chamfer) (docs/decisions.md, "Push depth of
-        # T-bar for the 1 mm clearance").
+        # push (35 N sideways against 14 N down, over its 2 mm chamfer) (docs/decisions.md, "Push depth and untwist").
         Scenario("round-peg-1mm", "round peg 79 mm into round hole 80 mm, depth 60 mm (Publications 3 and 5)",
                  held=partial(parts.round_peg, diameter=0.079), env=partial(parts.round_hole, diameter=0.080),
                  push_depth=0.010),
@@ -91,7 +90,7 @@ SCENARIOS: dict[str, Scenario] = {
         # commands +3 deg 10 mm below the entrance: the walls hold the peg aligned against the 50 Nm/rad of the
         # impedance while it goes down, and a peg that reaches the entrance turned stays turned (2.1 deg, no
         # progress). Turned back 2 mm below the fourth point (`tilt_and_align_path`'s untwist;
-        # docs/decisions.md, "Untwist of T-bar for the square peg").
+        # docs/decisions.md, "Push depth and untwist").
         Scenario("square-peg", "square peg 79.8 mm into square hole 80.0 mm, depth 60 mm (Publication 4)",
                  held=parts.square_peg, env=parts.square_hole, untwist=0.002),
         Scenario("round-in-square", "round peg 78.9 mm into square hole 80.0 mm (Publication 4)",

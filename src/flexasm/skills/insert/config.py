@@ -105,7 +105,7 @@ class InsertConfig:
     # N, locally guided: until the measured contact force first exceeds this in an attempt, the part moves
     # straight towards the estimated goal, at most r_m per command (Publication 5: "the peg moves down ...
     # before contacting"); above the force that the joint-torque noise alone explains (docs/decisions.md,
-    # "Approach until contact"). None: Alg. 7 from the start.
+    # "Approach force"). None: Alg. 7 from the start.
     approach_force: float | None = 12.0
     # N, locally guided: the local step's set-point leads the part towards the estimated goal by this force
     # over the smallest translational stiffness, so that a part on a face presses on it
@@ -142,7 +142,7 @@ class InsertConfig:
     # run. Not a retry: the collapsed cloud says nothing about where the hole is (docs/decisions.md,
     # "Camera recoveries").
     camera_recoveries: int = 0
-    # Retries (not in the papers; docs/decisions.md, "Retries with excluded regions"): after retry_after_s
+    # Retries (not in the papers; docs/decisions.md, "Retries and exclusions"): after retry_after_s
     # without progress the hole positions within retry_exclusion (across the hole axis) of the failed estimate
     # are excluded (`ExcludedRegions`; a static part only), the part is lifted `retreat` along the estimated
     # hole axis (with a camera: back to the start pose, out of the camera's line of sight) for at least
@@ -155,7 +155,7 @@ class InsertConfig:
     retreat: float = 15e-3  # m
     retreat_s: float = 2.0
     retry_keep: float = 0.25
-    # The check by feel before success (docs/decisions.md, "Check by feel"): at the measured depth the
+    # The check by feel before success (docs/decisions.md, "Check by feel: lateral pushes"): at the measured depth the
     # set-point is moved verify_lateral along the estimated hole's +x, -x, +y, -y axes, then back, then pressed
     # again, verify_s each. A part in a hole moves within its clearance, one beside it follows; a range of
     # motion of verify_lateral or more fails the check, which counts as a stall (retry). Pushes go both ways
