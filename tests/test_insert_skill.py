@@ -117,22 +117,44 @@ def test_scenario_file_builds_what_it_says(tmp_path):
     assert sc.config.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
 
 
-def test_the_round_locally_guided_example_file_is_the_grid_s_setting():
-    """docs/examples/round-peg-locally-guided.yaml runs what `experiment locally-guided --case round` runs."""
-    from dataclasses import replace
+def test_the_experiments_run_the_shipped_presets():
+    """Every case of the insertion experiments names a preset that loads; the round grid's is the file a user
+    runs with `flexasm insert --scenario round-peg-locally-guided`."""
+    from flexasm.experiments.insertion_campaign import locally_guided_cases, moving_hole_cases
+    from flexasm.sim.scenario_file import load_preset, preset_names
 
-    from flexasm.experiments.insertion_campaign import locally_guided_cases
-
-    sc = load_scenario(str(Path(__file__).parents[1] / "docs" / "examples" / "round-peg-locally-guided.yaml"))
+    cases = [*locally_guided_cases(), *locally_guided_cases("tilt-and-align"), *locally_guided_cases("combined"),
+             *moving_hole_cases(runs=1)]
+    assert {c.preset for c in cases} <= set(preset_names())
     (case, *_) = locally_guided_cases(which=("round",))
-    base = InsertConfig(strategy=case.strategy)
-    assert sc.config == replace(base, estimator=replace(base.estimator, **case.estimator), **case.overrides)
-    kind, position, rotation = case.uncertainty
-    assert sc.uncertainty == Uncertainty(kind, position, rotation)
+    sc = load_scenario("round-peg-locally-guided")
+    cfg, unc = case.settings()
+    assert case.preset == "round-peg-locally-guided" and sc.config == cfg and sc.uncertainty == unc
+    assert cfg.strategy == "locally-guided" and cfg.guide_force == 20.0 and cfg.estimator.sigma_tau == 1.0
+    assert unc == Uncertainty("uniform", (20e-3, 20e-3, 5e-3))
     inst, ref = sc.scenario.build(), get_scenario(case.scenario).build()  # Publication 5's pair, as built in
     assert np.allclose(inst.H_BCbar, ref.H_BCbar) and np.allclose(inst.H_CT, ref.H_CT)
     assert np.allclose(inst.workcell.held.mesh.vertices, ref.workcell.held.mesh.vertices)
     assert sc.offset_mm_deg[:3] == (10.0, -10.0, 0.0)
+    fast = load_preset("publication-4-fast").config  # extends publication-4: its sections merged key by key
+    assert fast.estimator.start_rate == 0.5 and fast.estimator.state == "constant-velocity"
+    assert fast.camera_recoveries == 1 and fast.wait_steps == 25
+
+
+def test_a_scenario_file_extends_another(tmp_path):
+    """`extends` merges the file's sections over the other's, key by key; a cycle or a missing file is refused."""
+    from flexasm.errors import InputFileError
+
+    (tmp_path / "a.yaml").write_text("base: round-peg\nestimator: {n: 100, sigma_tau: 2.0}\nskill: {timeout_s: 9}\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\nestimator: {n: 50}\n")
+    sc = load_scenario(str(tmp_path / "b.yaml"))
+    assert sc.config.estimator.n == 50 and sc.config.estimator.sigma_tau == 2.0 and sc.config.timeout_s == 9
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    with pytest.raises(InputFileError, match="cycle"):
+        load_scenario(str(tmp_path / "b.yaml"))
+    (tmp_path / "c.yaml").write_text("extends: nowhere.yaml\n")
+    with pytest.raises(InputFileError, match="extends"):
+        load_scenario(str(tmp_path / "c.yaml"))
 
 
 def test_insert_cli_refuses_bad_input_in_one_line(tmp_path):
@@ -181,11 +203,12 @@ def test_insertion_experiments_run_end_to_end(experiment, tmp_path):
     assert (tmp_path / "runs.jsonl").exists() and (tmp_path / "result.json").exists()
 
 
-def test_campaign_records_a_refused_case_and_goes_on():
+def test_campaign_records_a_refused_case_and_goes_on(tmp_path):
     from flexasm.experiments.insertion_campaign import Case, run_case
 
-    row = run_case(Case("round", "round-peg", (10.0, 10.0, 0.0), "tilt-and-align",
-                        ("uniform", (25e-3, 25e-3, 5e-3), (0.0, 0.0, 0.0))))
+    preset = tmp_path / "wide.yaml"
+    preset.write_text("base: round-peg\nstrategy: tilt-and-align\nuncertainty: {position_mm: [25, 25, 5]}\n")
+    row = run_case(Case("round", "round-peg", (10.0, 10.0, 0.0), str(preset)))
     assert row["outcome"] == "setup_failed" and not row["success"]
     assert "more than strategy 'tilt-and-align' handles" in row["reason"]
 
@@ -252,14 +275,15 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
     says it cannot be) and then reports the collapse: a typed failure after one recovery, not a hang."""
     from dataclasses import replace
 
-    from flexasm.experiments.insertion_campaign import PUB4_ESTIMATOR, PUB4_SKILL, moving_hole_camera
+    from flexasm.experiments.insertion_campaign import moving_hole_camera
+    from flexasm.sim.scenario_file import load_preset
 
-    base = InsertConfig(strategy="tilt-and-align")
-    est = replace(base.estimator, **{**PUB4_ESTIMATOR, "travel": 2e-3, "n": 100})
+    base = load_preset("publication-4").config
+    est = replace(base.estimator, travel=2e-3, n=100)
     phases = []
     runs = {}
     for k in (0, 1):
-        cfg = replace(base, estimator=est, **{**PUB4_SKILL, "camera_recoveries": k, "timeout_s": 30.0})
+        cfg = replace(base, estimator=est, camera_recoveries=k, timeout_s=30.0)
         runs[k] = run_insertion("round-peg", (0.0, 25.0, 0.0), cfg, Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
                                 timing=TimingMode.LOCKSTEP, camera=replace(moving_hole_camera(), render=False),
                                 progress=lambda d, k=k: phases.append((k, d["t"], d["phase"])))
@@ -393,7 +417,7 @@ def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
     from flexasm.skills.insert import FeelCheck
 
     case = locally_guided_cases(which=("round",))[0]
-    cfg = InsertConfig(strategy="locally-guided", **case.overrides)
+    cfg, _ = case.settings()
     moved = {}
     for where, (x, z) in {"in the hole": (0.0, -0.040), "beside it": (0.020, -0.004)}.items():
         inst = get_scenario(case.scenario).build()

@@ -3,6 +3,11 @@
 Schema and an example: docs/scenario-files.md. Lengths are in mm and angles in
 deg in the file (as the papers list them), SI inside. Unknown keys, wrong types
 and impossible values are refused with the field's path, before anything runs.
+
+The experiments' cases are such files too, shipped in `flexasm/presets/` and
+named like built-in scenarios (`flexasm insert --scenario round-peg-locally-guided`).
+A file may start from another (`extends: NAME` or a path): its sections are
+merged over the other's, key by key.
 """
 
 from __future__ import annotations
@@ -21,6 +26,20 @@ from flexasm.geometry import parts, se3
 from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
 from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from flexasm.skills.insert import PUB5_ESTIMATOR, InsertConfig, Uncertainty
+
+PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
+
+
+def preset_names() -> list[str]:
+    """The scenario files shipped with flexasm (`flexasm/presets/*.yaml`)."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
+
+
+def preset_path(name: str) -> Path:
+    path = PRESETS_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError("preset", name, f"unknown (shipped: {', '.join(preset_names())})")
+    return path
 
 
 class _Strict(BaseModel):
@@ -102,22 +121,55 @@ def _overrides(cls, values: dict, field_name: str):
     return values
 
 
-def load_scenario(name_or_file: str, strategy: str | None = None) -> LoadedScenario:
-    """A built-in scenario name (with the publications' uncertainty) or a YAML scenario file."""
-    if name_or_file in SCENARIOS:
-        cfg = InsertConfig() if strategy is None else InsertConfig(strategy=strategy)
-        return LoadedScenario(name_or_file, get_scenario(name_or_file), (0.0,) * 6,
-                              DEFAULT_UNCERTAINTY.get(name_or_file, Uncertainty()), cfg)
-    path = Path(name_or_file)
-    if not path.exists():
-        raise ConfigError("--scenario", name_or_file,
-                          f"is neither a file nor a built-in scenario ({', '.join(SCENARIOS)})")
+def _merged(parent: dict, child: dict) -> dict:
+    """child over parent, mappings merged key by key."""
+    out = dict(parent)
+    for k, v in child.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """The file's fields, with those of the file it `extends` beneath them."""
     try:
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
         raise InputFileError(path, f"not valid YAML ({' '.join(str(e).split())})") from None
     if not isinstance(raw, dict):
         raise InputFileError(path, "must hold a mapping of scenario fields")
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    if not isinstance(parent, str):
+        raise InputFileError(path, f"field extends: must name a preset or a file (got {parent!r})")
+    named = "/" not in parent and not parent.endswith(".yaml")
+    ppath = PRESETS_DIR / f"{parent}.yaml" if named else path.parent / parent
+    if not ppath.is_file():
+        raise InputFileError(path, f"field extends: {parent!r} is neither a preset ({', '.join(preset_names())}) "
+                                   "nor a file")
+    if ppath.resolve() in seen:
+        raise InputFileError(path, f"field extends: {parent!r} extends this file again (a cycle)")
+    return _merged(_read(ppath, seen + (path.resolve(),)), raw)
+
+
+def load_preset(name: str, strategy: str | None = None) -> LoadedScenario:
+    """One of the scenario files shipped with flexasm."""
+    return load_scenario(str(preset_path(name)), strategy)
+
+
+def load_scenario(name_or_file: str, strategy: str | None = None) -> LoadedScenario:
+    """A built-in scenario name (with the publications' uncertainty), a preset's name or a YAML scenario file."""
+    if name_or_file in SCENARIOS:
+        cfg = InsertConfig() if strategy is None else InsertConfig(strategy=strategy)
+        return LoadedScenario(name_or_file, get_scenario(name_or_file), (0.0,) * 6,
+                              DEFAULT_UNCERTAINTY.get(name_or_file, Uncertainty()), cfg)
+    path = Path(name_or_file)
+    if name_or_file in preset_names() and not path.exists():
+        path = preset_path(name_or_file)
+    if not path.exists():
+        raise ConfigError("--scenario", name_or_file, f"is neither a file nor a built-in scenario "
+                          f"({', '.join(SCENARIOS)}) or a preset ({', '.join(preset_names())})")
+    raw = _read(path)
     try:
         spec = InsertScenarioSpec.model_validate(raw)
     except ValidationError as e:
