@@ -120,7 +120,7 @@ def test_constant_velocity_filter_matches_the_kalman_filter():
     for m in ms:
         kf.predict()
         kf.update(m.tau_ext)
-        d = pf.step(m)
+        pf.step(m)
         sd = np.sqrt(np.diag(kf.P))
         # The velocities are seen only through several steps of positions, so path degeneracy makes their
         # Monte-Carlo error exceed sd / sqrt(ESS); within a fifth of a posterior standard deviation holds.

@@ -28,7 +28,6 @@ from flexasm.geometry.parts import (
     profile_fixture,
     round_hole,
     round_peg,
-    square_hole,
     square_peg,
     translation,
 )

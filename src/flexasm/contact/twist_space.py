@@ -426,7 +426,6 @@ def contact_spaces_batch(points, normals, offsets, tol: float = DEFAULT_TOL) -> 
     N_in = np.asarray(normals, dtype=float).reshape(N.shape)  # as given, for contact_spaces (below)
     K = P.shape[0]
     off = _check_offsets(offsets, K)
-    S = off.size - 1
     counts = np.diff(off)  # (S,)
     nonempty = counts > 0
     c, L, maxabs, floor, G = kernels.wrench_grams(P, N, off, tol, _NOISE_MARGIN)  # W_n W_n^T per set, (S, 6, 6)

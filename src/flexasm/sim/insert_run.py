@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
 from flexasm.sim.robot import GroundTruth, SimRobot, TimingMode
 from flexasm.sim.run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
