@@ -540,7 +540,8 @@ def test_automate_pair_builds_and_answers(name):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("FLEXASM_AUTOMATE_ALL"), reason="all 100 take minutes: set FLEXASM_AUTOMATE_ALL=1 "
+@pytest.mark.skipif(not os.environ.get("FLEXASM_AUTOMATE_ALL"),
+                    reason="all 100 take minutes: set FLEXASM_AUTOMATE_ALL=1 "
                     "(or run python -m flexasm.contact.automate_report)")
 def test_every_automate_pair_builds_and_answers():
     from flexasm.contact.automate_report import assemblies

@@ -350,8 +350,8 @@ def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():
     margin, residual = {}, {}
     for sigma_tau in (1.0, 5.0):
         lik = TactileLikelihood(ev, sigma_tau=sigma_tau, mu=0.3, sigma_f=20.0)
-        margin[sigma_tau] = sum(np.max(lik.log_likelihood(hyp["truth"], m)) - np.max(lik.log_likelihood(hyp["mirror"], m))
-                                for m, _ in standing)
+        margin[sigma_tau] = sum(np.max(lik.log_likelihood(hyp["truth"], m))
+                                - np.max(lik.log_likelihood(hyp["mirror"], m)) for m, _ in standing)
         residual[sigma_tau] = {name: np.median([np.min(np.linalg.norm(lik.residual(X, m)[0], axis=1))
                                                 for m, _ in standing]) for name, X in hyp.items()}
     # Measured: 0.04 Nm left at the truth, 0.26 Nm at the mirror; 4.76 nats over the 60 samples at 1 Nm, 0.04 at 5.

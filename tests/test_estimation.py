@@ -101,8 +101,8 @@ def test_estimate_cli_on_a_recording_with_a_missing_column(recording, tmp_path):
 
 
 def test_narrow_passage_smoke(tmp_path):
-    r = subprocess.run([EXE, "experiment", "narrow-passage", "--smoke", "--json", "--out", str(tmp_path), "--workers", "1"],
-                       capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    r = subprocess.run([EXE, "experiment", "narrow-passage", "--smoke", "--json", "--out", str(tmp_path),
+                        "--workers", "1"], capture_output=True, text=True, timeout=900, env=dict(os.environ))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out["reliability"]) == {"bridge"} and "32" in out["reliability"]["bridge"]

@@ -178,8 +178,8 @@ def test_constant_velocity_stops_are_a_poisson_process():
 
 def test_constant_velocity_starts_draw_the_speed_prior_on_the_axes_that_walk():
     """Oracle: with starts at rate lambda from rest and no noise, in steps that bring a camera detection, a
-    share 1 - exp(-lambda t) has started after t seconds, its velocities uniform in +-max_speed (variance max_speed^2 / 3) on x and y, never on z (its
-    velocity sigma is 0: the hole stays on the table)."""
+    share 1 - exp(-lambda t) has started after t seconds, its velocities uniform in +-max_speed (variance
+    max_speed^2 / 3) on x and y, never on z (its velocity sigma is 0: the hole stays on the table)."""
     from flexasm.estimation.propagation import ConstantVelocity
 
     lam, v_max, rate, t_end, n = 0.4, 0.015, 33.0, 2.0, 20_000
@@ -187,7 +187,8 @@ def test_constant_velocity_starts_draw_the_speed_prior_on_the_axes_that_walk():
                           max_speed=v_max)
     X = np.zeros((n, 6))
     rng = np.random.default_rng(5)
-    seen = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7), detections=(CameraDetection(0.0, 1.0, 2.0),))
+    seen = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7),
+                       detections=(CameraDetection(0.0, 1.0, 2.0),))
     for k in range(int(round(t_end * rate)) + 1):
         X = cv.propagate(X, replace(seen, t=k / rate), rng)
     # Without a detection nothing would weigh a start: none is drawn.

@@ -152,7 +152,8 @@ def test_insert_cli_writes_a_report(tmp_path):
                  "uncertainty: {position_mm: [3, 3, 3]}\nstrategy: tilt-and-align\n")
     # lockstep: the outcome does not depend on how busy the machine is (realtime: the experiments' tests)
     r = subprocess.run([EXE, "insert", "--scenario", str(f), "--json", "--timing", "lockstep",
-                        "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=600, env=dict(os.environ))
+                        "--out", str(tmp_path / "rep")],
+                       capture_output=True, text=True, timeout=600, env=dict(os.environ))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out) == {"scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
@@ -232,8 +233,8 @@ def test_a_stalled_insertion_is_retried_elsewhere():
     the ridges and stalls. The skill lifts it, excludes the failed estimate's neighbourhood and tries
     again; when that stalls too it gives up with a reason (a typed failure, not a hang)."""
     cfg = InsertConfig(strategy="tilt-and-align", retries=1, retry_after_s=4.0, no_progress_s=6.0, timeout_s=60.0)
-    run, skill, truth = run_insertion("profile-fixture", (0.0, 4.0, 0.0), cfg, Uncertainty("uniform", (1e-3, 1e-3, 1e-3)),
-                                      timing=TimingMode.LOCKSTEP)
+    run, skill, truth = run_insertion("profile-fixture", (0.0, 4.0, 0.0), cfg,
+                                      Uncertainty("uniform", (1e-3, 1e-3, 1e-3)), timing=TimingMode.LOCKSTEP)
     assert not run.success and run.outcome == SkillOutcome.NO_PROGRESS.value, run.reason
     assert run.details["retries"] == 1
     (excluded,) = run.details["excluded_xy_mm"]

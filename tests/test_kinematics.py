@@ -272,7 +272,8 @@ def test_mounted_arm_matches_model(iiwa, tmp_path):
         # Jacobian in B = world Jacobian rotated into B.
         R_WB = H_WB[:3, :3]
         J_W = mj_point_jacobian(m, d, flange, H_WF[:3, 3])[:, cols]
-        np.testing.assert_allclose(iiwa.jacobian(q, H_AF_TOOL), np.vstack([R_WB.T @ J_W[:3], R_WB.T @ J_W[3:]]), atol=1e-9)
+        np.testing.assert_allclose(iiwa.jacobian(q, H_AF_TOOL), np.vstack([R_WB.T @ J_W[:3], R_WB.T @ J_W[3:]]),
+                                   atol=1e-9)
 
     # Loading the mounted file itself gives the same model: the mount drops out.
     path = tmp_path / "mounted.xml"

@@ -50,9 +50,12 @@ def make_meta(n: int = N, **changes) -> RecordingMeta:
     H_BCbar[:3, 3] = (0.5, 0.1, 0.2)
     kw = dict(
         scenario="peg_in_hole_40mm",
-        robot=RobotInfo(name="kuka_iiwa14", n_joints=n, joint_names=JOINTS[:n] if n <= N else tuple(f"j{i}" for i in range(n)), model_file="iiwa14.xml"),
+        robot=RobotInfo(name="kuka_iiwa14", n_joints=n,
+                        joint_names=JOINTS[:n] if n <= N else tuple(f"j{i}" for i in range(n)),
+                        model_file="iiwa14.xml"),
         parts={
-            "held": PartInfo(name="profile_40", generator={"kind": "profile", "width": 0.04, "length": 0.2}, mesh_sha256="a" * 64),
+            "held": PartInfo(name="profile_40", generator={"kind": "profile", "width": 0.04, "length": 0.2},
+                             mesh_sha256="a" * 64),
             "environment": PartInfo(name="fixture", mesh_file="parts/fixture.stl", mesh_sha256=None),
         },
         H_AD=H_AD,
@@ -72,7 +75,8 @@ def synthetic_measurements(rng: np.random.Generator, k: int = K, n: int = N) -> 
     for i in range(k):
         dets = ()
         if i % 5 == 0:
-            dets = (CameraDetection(t=t[i] - 0.005, u=rng.uniform(0, 1620), v=rng.uniform(0, 1220), fallback=bool(i % 10 == 0)),)
+            dets = (CameraDetection(t=t[i] - 0.005, u=rng.uniform(0, 1620), v=rng.uniform(0, 1220),
+                                    fallback=bool(i % 10 == 0)),)
         out.append(
             Measurement(
                 t=float(t[i]),
@@ -96,7 +100,8 @@ def write_recording(directory: Path, ms, meta=None, gt=0, cmds=0, rng=None) -> P
         for i in range(cmds):
             H = rot_z(0.05 * i)
             H[:3, 3] = (0.4, 0.0, 0.3 - 0.001 * i)
-            w.add_command(0.5 * i, ImpedanceCommand(H_BD=H, stiffness=(1000.0 + i, 2, 3, 4, 5, 6), damping_ratio=0.9, oscillation=Oscillation()))
+            w.add_command(0.5 * i, ImpedanceCommand(H_BD=H, stiffness=(1000.0 + i, 2, 3, 4, 5, 6), damping_ratio=0.9,
+                                                    oscillation=Oscillation()))
     return directory
 
 
@@ -391,7 +396,8 @@ def test_non_monotonic_time(recorded):
 
     table = table.set_column(table.column_names.index("t"), "t", pa.array(t))
     pq.write_table(table, d / "measurements.parquet")
-    with pytest.raises(RecordingError, match=r"measurements\.parquet: column t: time not strictly increasing at row 10"):
+    with pytest.raises(RecordingError,
+                       match=r"measurements\.parquet: column t: time not strictly increasing at row 10"):
         Recording.load(d)
 
 
@@ -415,7 +421,8 @@ def test_meta_from_plain_dicts():
     with pytest.raises(RecordingError, match=r"meta\.json: field robot\.joint_names: missing"):
         make_meta(robot={"name": "x", "n_joints": 1})
     with pytest.raises(RecordingError, match=r"field parts\.environment\.mesh_sha256: expected 64"):
-        make_meta(parts={"held": {"name": "peg", "generator": "peg"}, "environment": {"name": "h", "mesh_file": "h.stl", "mesh_sha256": "XYZ"}})
+        make_meta(parts={"held": {"name": "peg", "generator": "peg"},
+                         "environment": {"name": "h", "mesh_file": "h.stl", "mesh_sha256": "XYZ"}})
 
 
 def test_meta_validation_in_code():

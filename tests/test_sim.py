@@ -55,7 +55,8 @@ def test_tau_ext_is_zero_once_the_contact_is_gone():
     robot, wc, samples = _press_into_contact()
     assert any(gt.contact_force > 5.0 for _, gt, _ in samples)
     H_up = robot.latest_ground_truth.H_BD @ se3.make_pose(np.eye(3), np.array([0.0, 0.0, -0.03]))  # D's z points down
-    robot.command(ImpedanceCommand(H_BD=se3.make_pose(H_up[:3, :3], robot.latest_ground_truth.H_BD[:3, 3] + [0, 0, 0.03])))
+    p_up = robot.latest_ground_truth.H_BD[:3, 3] + [0, 0, 0.03]
+    robot.command(ImpedanceCommand(H_BD=se3.make_pose(H_up[:3, :3], p_up)))
     free = 0
     for _ in range(60):
         m = robot.measure()

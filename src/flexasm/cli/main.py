@@ -71,8 +71,10 @@ def _run(name: str, offset: list[float], seed: int, record: Optional[Path], show
 
 @sim_app.command("run")
 def sim_run(
-    scenario: str = typer.Argument(..., help="profile-fixture | round-peg | round-peg-1mm | square-peg | round-in-square"),
-    offset: Optional[str] = typer.Option(None, help="true offset of the hole from its nominal pose: x,y,z mm[,a,b,g deg]"),
+    scenario: str = typer.Argument(
+        ..., help="profile-fixture | round-peg | round-peg-1mm | square-peg | round-in-square"),
+    offset: Optional[str] = typer.Option(
+        None, help="true offset of the hole from its nominal pose: x,y,z mm[,a,b,g deg]"),
     seed: int = typer.Option(0, help="seed of the sensor noise"),
     record: Optional[Path] = typer.Option(None, help="write a recording (Parquet + meta.json) into this folder"),
     plot: Optional[Path] = typer.Option(None, help="write a PNG of insertion depth and contact force"),
@@ -96,7 +98,8 @@ def _print_summary(s, plot: Optional[Path] = None) -> None:
             + (f": {s.reason}" if s.reason else "") + ")")
     c.print(f"  final pose error      {s.final_position_error_mm:.3f} mm, {s.final_rotation_error_deg:.3f} deg")
     c.print(f"  max contact force     {s.max_contact_force_n:.1f} N")
-    c.print(f"  simulated / wall time {s.sim_seconds:.2f} s / {s.wall_seconds:.2f} s  (real-time factor {s.real_time_factor:.2f})")
+    c.print(f"  simulated / wall time {s.sim_seconds:.2f} s / {s.wall_seconds:.2f} s  "
+            f"(real-time factor {s.real_time_factor:.2f})")
     if s.recording:
         c.print(f"  recording             {s.recording}")
     if plot is not None:
@@ -138,7 +141,8 @@ def estimate(
     policy: str = typer.Option("bridge", help="diffusion | gaussian | bridge"),
     n: int = typer.Option(1000, "-N", "--particles", help="number of particles"),
     seed: int = typer.Option(0),
-    figure: Optional[Path] = typer.Option(None, help="sample-evolution figure (PNG; default: RECORDING/estimate_<policy>_<N>.png)"),
+    figure: Optional[Path] = typer.Option(
+        None, help="sample-evolution figure (PNG; default: RECORDING/estimate_<policy>_<N>.png)"),
     as_json: bool = typer.Option(False, "--json"),
 ):
     """Run the tactile particle filter over a recording (offline); ground truth only for the error."""
@@ -217,7 +221,8 @@ def experiment_locally_guided(
     quick: bool = typer.Option(False, help="4 round and 4 profile runs instead of 25 + 20"),
     smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
     case: Optional[str] = typer.Option(None, help="only 'round' or 'profile'"),
-    friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
+    friction: Optional[float] = typer.Option(
+        None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
     workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: one per core)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run on a Ray cluster instead"),
     record_failures: bool = typer.Option(False, "--record-failures",
@@ -263,7 +268,8 @@ def experiment_locally_guided(
                   f"{p.get('mean_position_error_mm', float('nan')):.2f}", f"{s['mean_position_error_mm']:.2f}",
                   f">=98 %, <={GOALS_LOCALLY_GUIDED['mean_execution_time_s'].get(name, float('nan')):.0f} s, <=1 mm")
     Console().print(t)
-    Console().print(f"outcomes: {', '.join(f'{k}: {v}' for k, v in ((n, s['outcomes']) for n, s in result['summary'].items()))}")
+    outcomes = ", ".join(f"{n}: {s['outcomes']}" for n, s in result["summary"].items())
+    Console().print(f"outcomes: {outcomes}")
     Console().print(f"runs and summary: {out / 'result.json'}")
     _print_recordings(rows, record_failures)
 
@@ -275,7 +281,8 @@ def experiment_moving_hole(
     quick: bool = typer.Option(False, help="one run per pair at 2 mm/s and one per modality case"),
     modalities: bool = typer.Option(True, "--modalities/--no-modalities", help="also the Fig. 16 comparison"),
     smoke_run: bool = typer.Option(False, "--smoke", hidden=True, help="one short run, for the test suite"),
-    friction: Optional[float] = typer.Option(None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
+    friction: Optional[float] = typer.Option(
+        None, min=0.0, help="sliding friction between the parts (default: the parts' 0.3)"),
     camera_error: Optional[str] = typer.Option(
         None, "--camera-error", help="the camera's calibration error x,y,z mm[,rx,ry,rz deg] in its frame; "
         "0,0,0 an ideal camera (default: PUB4_CAMERA_ERROR, 3.7 mm at the hole)"),
@@ -314,7 +321,8 @@ def experiment_moving_hole(
         t.add_row(name, str(s["runs"]), f"{s['success_rate']:.0%}", f"{s['mean_position_error_mm']:.2f}",
                   ", ".join(f"{k} {v}" for k, v in s["outcomes"].items()))
     Console().print(t)
-    Console().print(f"paper: {PAPER_MOVING_HOLE['mean_final_error_mm']} mm mean final error; runs: {out / 'result.json'}")
+    Console().print(f"paper: {PAPER_MOVING_HOLE['mean_final_error_mm']} mm mean final error; "
+                    f"runs: {out / 'result.json'}")
     _print_recordings(rows, record_failures)
 
 
@@ -361,10 +369,13 @@ def experiment_automate(
 @exp_app.command("sliding-workpiece")
 def experiment_sliding_workpiece(
     out: Path = typer.Option(Path("out/experiments/sliding-workpiece"), help="folder for recordings and JSON"),
-    quick: bool = typer.Option(False, help="N=100, all three propagations, round and square peg, motions t and r, 1 run"),
+    quick: bool = typer.Option(
+        False, help="N=100, all three propagations, round and square peg, motions t and r, 1 run"),
     smoke: bool = typer.Option(False, hidden=True, help="a short version for the test suite"),
-    mu: float = typer.Option(0.0, min=0.0, help="Coulomb friction in the likelihood (0: the paper's frictionless model)"),
-    sigma_f: Optional[float] = typer.Option(None, min=0.0, help="N: fit the contact force around k_C d (default: k_C d)"),
+    mu: float = typer.Option(
+        0.0, min=0.0, help="Coulomb friction in the likelihood (0: the paper's frictionless model)"),
+    sigma_f: Optional[float] = typer.Option(
+        None, min=0.0, help="N: fit the contact force around k_C d (default: k_C d)"),
     repetitions: int = typer.Option(10, min=1, help="filter runs per recording and N (Publication 3: 10)"),
     workers: int = typer.Option(os.cpu_count() or 1, min=1, help="local processes for the evaluations"),
     as_json: bool = typer.Option(False, "--json"),
@@ -425,7 +436,8 @@ def _print_narrow_passage(result: dict, out: Path) -> None:
         t.add_row(pol, *[f"{100 * rel[str(n)]:.0f} %" if str(n) in rel else "-" for n in ns],
                   str(result["paper"]["min_n_for_95"][pol]))
     c.print(t)
-    t2 = Table(title="Median final error e [mm], simulated (paper: about 0.5 mm for N > 1000; goal <= 0.5 mm at N >= 1000)")
+    t2 = Table(title="Median final error e [mm], simulated "
+                     "(paper: about 0.5 mm for N > 1000; goal <= 0.5 mm at N >= 1000)")
     t2.add_column("policy")
     for n in ns:
         t2.add_column(f"N={n}", justify="right")
@@ -441,12 +453,14 @@ def _print_narrow_passage(result: dict, out: Path) -> None:
         t3.add_row(pol, str(result["paper"]["particles_per_s"][pol]), f"{pps:,.0f}",
                    f"{result['goals']['bridge_particles_per_s']:,}" if pol == "bridge" else "")
     c.print(t3)
-    c.print(f"results: {out / 'result.json'}, figures: {out / 'fig8_error_boxplot.png'}, {out / 'fig9_reliability.png'}")
+    c.print(f"results: {out / 'result.json'}, "
+            f"figures: {out / 'fig8_error_boxplot.png'}, {out / 'fig9_reliability.png'}")
 
 
 @bench_app.command("estimator")
 def bench_estimator_cmd(
-    recording: Optional[Path] = typer.Option(None, help="recording to filter (default: a fixed profile-fixture recording)"),
+    recording: Optional[Path] = typer.Option(
+        None, help="recording to filter (default: a fixed profile-fixture recording)"),
     steps: int = typer.Option(30, min=1, help="filter steps per case"),
     as_json: bool = typer.Option(False, "--json"),
 ):
@@ -563,10 +577,14 @@ def _print_insert(run, out: Path, files) -> None:
 
 @app.command()
 def insert(
-    scenario: str = typer.Option("profile-fixture", "--scenario", help="built-in scenario name or a YAML scenario file"),
-    offset: Optional[str] = typer.Option(None, help="true hole offset x,y,z[,alpha,beta,gamma] in mm/deg (simulation only)"),
-    strategy: Optional[str] = typer.Option(None, help="tilt-and-align | locally-guided | combined (default: the scenario's)"),
-    timing: str = typer.Option("realtime", help="realtime (sim time advances by the estimator's compute time) | lockstep"),
+    scenario: str = typer.Option(
+        "profile-fixture", "--scenario", help="built-in scenario name or a YAML scenario file"),
+    offset: Optional[str] = typer.Option(
+        None, help="true hole offset x,y,z[,alpha,beta,gamma] in mm/deg (simulation only)"),
+    strategy: Optional[str] = typer.Option(
+        None, help="tilt-and-align | locally-guided | combined (default: the scenario's)"),
+    timing: str = typer.Option(
+        "realtime", help="realtime (sim time advances by the estimator's compute time) | lockstep"),
     seed: int = typer.Option(0),
     out: Optional[Path] = typer.Option(None, help="report folder (default out/insert/NAME)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),

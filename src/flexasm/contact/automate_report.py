@@ -1,4 +1,6 @@
-"""Build the contact model of every AutoMate plug/socket pair and report cost: `python -m flexasm.contact.automate_report`.
+"""Build the contact model of every AutoMate plug/socket pair and report cost.
+
+Run: `python -m flexasm.contact.automate_report`.
 
 For each assembly folder (`asset_plug.obj`, `asset_socket.obj`, both in the
 assembled frame, so H_CD = I with C and D the mesh frames): the voxel map of

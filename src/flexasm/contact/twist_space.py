@@ -280,7 +280,8 @@ def _check_M(M) -> np.ndarray:
     try:
         np.linalg.cholesky(0.5 * (M + M.T))
     except np.linalg.LinAlgError:
-        raise ValueError("M must be a symmetric positive-definite (6, 6) matrix (it is not positive definite)") from None
+        raise ValueError(
+            "M must be a symmetric positive-definite (6, 6) matrix (it is not positive definite)") from None
     return 0.5 * (M + M.T)
 
 

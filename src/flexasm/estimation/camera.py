@@ -31,7 +31,8 @@ class PinholeCamera:
             raise ConfigError("camera.H_BV", H.shape, "must be a rigid 4x4 pose")
         object.__setattr__(self, "H_BV", H)
         if min(self.fx, self.fy) <= 0 or self.width < 1 or self.height < 1:
-            raise ConfigError("camera", (self.fx, self.fy, self.width, self.height), "needs positive focal lengths and size")
+            raise ConfigError("camera", (self.fx, self.fy, self.width, self.height),
+                              "needs positive focal lengths and size")
 
     @classmethod
     def from_fovy(cls, H_BV, fovy_deg: float, width: int, height: int) -> "PinholeCamera":
@@ -192,7 +193,8 @@ class VisualLikelihood:
                 seen &= to_D > self.miss_px
             else:
                 ev = self.evaluator
-                seen &= ~self.silhouette.hidden(self.camera, ev.robot.fk(measurement.q, ev.H_AD), self.hole_centres_B(X))
+                H_BD = ev.robot.fk(measurement.q, ev.H_AD)
+                seen &= ~self.silhouette.hidden(self.camera, H_BD, self.hole_centres_B(X))
             return np.where(seen, np.log(self.p_miss), 0.0)
         det = measurement.detections[-1]
         uv, to_D = self._uv(X, measurement)
@@ -237,8 +239,9 @@ class SensorResetting:
     particle explains (sensor-resetting localisation, Lenser and Veloso 2000; not in Publication 4).
 
     A particle filter whose whole cloud has moved away from a part cannot come back by reweighting alone,
-    however clearly the camera sees the part elsewhere (docs/decisions.md, "Negative visual information and sensor resetting"). When no particle's hole centre projects within `gate_px` of the
-    detection, `share` of the particles (drawn at random, velocities kept) are placed on the detection's ray
+    however clearly the camera sees the part elsewhere (docs/decisions.md, "Negative visual information and
+    sensor resetting"). When no particle's hole centre projects within `gate_px` of the detection, `share`
+    of the particles (drawn at random, velocities kept) are placed on the detection's ray
     (`init_along_ray`, heights uniform in `z_B`); the likelihood of the same step then weighs them.
     """
 

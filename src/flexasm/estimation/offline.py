@@ -243,7 +243,8 @@ def _part_from_generator(generator: str, role: str) -> Part:
             call = ast.parse(f"f({rest}", mode="eval").body
             params = {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
         except (SyntaxError, ValueError) as e:
-            raise RecordingError("meta.json", f"field parts.{role}.generator: cannot read {generator!r} ({e})") from None
+            raise RecordingError("meta.json",
+                                 f"field parts.{role}.generator: cannot read {generator!r} ({e})") from None
     return get_part(name.strip(), **params)
 
 
@@ -352,7 +353,8 @@ class Estimator:
                 from flexasm.estimation.camera import SensorResetting
 
                 z_index = 4 if cfg.state == "constant-velocity" else 2
-                c_z, h_z = cfg.init_offset[z_index], cfg.init_half_width[z_index] * (2.0 if cfg.init == "gaussian" else 1.0)
+                c_z = cfg.init_offset[z_index]
+                h_z = cfg.init_half_width[z_index] * (2.0 if cfg.init == "gaussian" else 1.0)
                 z0 = float(np.linalg.inv(ev.H_CbarB)[2, 3])  # Cbar's z axis is the table normal
                 prop = Chain((prop, SensorResetting(vis, (z0 + c_z - h_z, z0 + c_z + h_z), cfg.reset_share,
                                                     3.0 * cfg.sigma_px)))
@@ -360,7 +362,8 @@ class Estimator:
         exclusions = None
         if cfg.state != "constant-velocity":
             exclusions = ExcludedRegions(state)
-            lik = ProductLikelihood((*lik.factors, exclusions) if isinstance(lik, ProductLikelihood) else (lik, exclusions))
+            factors = lik.factors if isinstance(lik, ProductLikelihood) else (lik,)
+            lik = ProductLikelihood((*factors, exclusions))
         memory = None
         if cfg.memory_keyframes is not None and cfg.tactile:
             from flexasm.estimation.memory import ContactMemory
@@ -454,7 +457,8 @@ def run_offline(recording, cfg: EstimatorConfig, seed: int = 0, contact=None, ke
     meta = recording.meta
     robot = robot_model_for(meta)
     if robot.n_joints != meta.robot.n_joints:
-        raise RecordingError("meta.json", f"field robot.n_joints: {meta.robot.n_joints}, but the robot model has {robot.n_joints}")
+        raise RecordingError("meta.json", f"field robot.n_joints: {meta.robot.n_joints}, "
+                             f"but the robot model has {robot.n_joints}")
     if contact is None:
         contact = build_contact_model(*parts_for(meta), cfg)
     rng = np.random.default_rng(seed)

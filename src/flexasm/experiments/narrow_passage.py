@@ -79,7 +79,8 @@ class Run:
     queries: int
 
 
-def make_recordings(folder: Path, offsets_mm=RECORDING_OFFSETS_MM, progress: Callable[[str], None] | None = None) -> list[Path]:
+def make_recordings(folder: Path, offsets_mm=RECORDING_OFFSETS_MM,
+                    progress: Callable[[str], None] | None = None) -> list[Path]:
     """Record the profile-fixture insertions (reused when present)."""
     from flexasm.sim.run import run_scenario  # the simulator only makes the recordings
 
@@ -91,7 +92,8 @@ def make_recordings(folder: Path, offsets_mm=RECORDING_OFFSETS_MM, progress: Cal
         if not (path / "meta.json").exists():
             summary, _ = run_scenario("profile-fixture", list(off) + [0.0, 0.0, 0.0], seed=100 + i, record=path)
             if not summary.inserted:
-                raise RuntimeError(f"recording {i}: the scripted insertion failed ({summary.reason or summary.outcome})")
+                raise RuntimeError(f"recording {i}: the scripted insertion failed "
+                                   f"({summary.reason or summary.outcome})")
             if progress:
                 progress(f"recorded {path} (offset {off} mm, final error {summary.final_position_error_mm:.2f} mm)")
         paths.append(path)
@@ -134,7 +136,8 @@ PUB2_CONFIG = EstimatorConfig(voxel_size=1e-3, point_spacing=3.32e-3)
 
 def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions: int = 5, n_recordings: int = 5,
                    base: EstimatorConfig = PUB2_CONFIG, workers: int | None = None,
-                   progress: Callable[[int, int], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
+                   progress: Callable[[int, int], None] | None = None,
+                   log: Callable[[str], None] | None = None) -> dict:
     out = Path(out)
     check_offsets_in_prior(RECORDING_OFFSETS_MM[:n_recordings], base)
     rec_paths = make_recordings(out / "recordings", RECORDING_OFFSETS_MM[:n_recordings], progress=log)

@@ -139,7 +139,8 @@ class AdaptivePathExecutor:
     # the estimated hole instead: stalled when the distance to the point being approached (in tolerances, in
     # the estimate's frame) has not come below its best by stall_m for stall_s. Not the relative pose
     # itself: along what the contact leaves unobserved a moving part's estimate random-walks by more than
-    # stall_m a second, so a jammed peg "moves" relative to it and never stalls (docs/decisions.md, "Stall rule for a moving hole").
+    # stall_m a second, so a jammed peg "moves" relative to it and never stalls (docs/decisions.md, "Stall rule
+    # for a moving hole").
     stall_relative: bool = False
     # flexasm's additions, for time. take_reached: in free space, every point already within d_T,max /
     # d_R,max is taken in the same cycle (Alg. 6 takes one per cycle: 2 mm points at 5 Hz hold a free arm
@@ -156,7 +157,8 @@ class AdaptivePathExecutor:
     # that reaches those points slides along the walls, and pointing one 2 mm point ahead per cycle holds it
     # to 10 mm/s. A part that does not follow (on the top face beside the hole) reaches none of them, so
     # nothing changes there. Elsewhere in contact one point per cycle: points taken at once on the way across
-    # the profile fixture's top face leave the profile beside the slot (docs/decisions.md, "Reached points taken at once").
+    # the profile fixture's top face leave the profile beside the slot (docs/decisions.md, "Reached points taken
+    # at once").
     take_reached_final: bool = True
     l: int = 0  # index of the path point being approached
     n_stalled: int = 0  # points taken as reached by the stall rule

@@ -31,7 +31,8 @@ class Carried:
         if d.shape != (3,) or not np.linalg.norm(d) > 0:
             raise ConfigError("carried.direction", self.direction, "needs a non-zero 3-vector")
         if not (self.distance >= 0 and self.speed > 0 and self.start_s >= 0):
-            raise ConfigError("carried", (self.distance, self.speed, self.start_s), "needs distance >= 0, speed > 0, start >= 0")
+            raise ConfigError("carried", (self.distance, self.speed, self.start_s),
+                              "needs distance >= 0, speed > 0, start >= 0")
 
     def offset(self, t: float) -> np.ndarray:
         """Displacement (3,) of the part from its initial pose at time t."""

@@ -84,7 +84,8 @@ def run_insertion(scenario: str | Scenario, offset_mm=(0.0, 0.0, 0.0), config: I
                   uncertainty: Uncertainty | None = None, seed: int = 0, timing: TimingMode = TimingMode.REALTIME,
                   record: Path | None = None, sensor: SensorConfig | None = None,
                   progress: Callable[[dict], None] | None = None, contact=None, env_motion=None,
-                  camera: CameraSensorConfig | None = None, part_friction: float | None = None) -> tuple[InsertRun, InsertPart, list]:
+                  camera: CameraSensorConfig | None = None,
+                  part_friction: float | None = None) -> tuple[InsertRun, InsertPart, list]:
     """One adaptive insertion with the hole at `offset_mm` (x, y, z[, alpha, beta, gamma deg]) from nominal.
 
     env_motion: how the hole moves (`Carried`, `Sliding`), None: it stays; camera: a fixed camera whose

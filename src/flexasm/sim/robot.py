@@ -215,7 +215,8 @@ class SimRobot:
     def _sample(self, t, q, dq, tau_true, w_D) -> Measurement:
         s = self.sensor
         n = self.n_joints
-        tau_meas = tau_true + np.asarray(s.tau_bias) + (self.rng.normal(0.0, s.tau_sigma, n) if s.tau_sigma > 0 else 0.0)
+        tau_noise = self.rng.normal(0.0, s.tau_sigma, n) if s.tau_sigma > 0 else 0.0
+        tau_meas = tau_true + np.asarray(s.tau_bias) + tau_noise
         dq_meas = dq + (self.rng.normal(0.0, s.dq_sigma, n) if s.dq_sigma > 0 else 0.0)
         t = float(t)
         det, frame_t = None, None

@@ -126,7 +126,8 @@ def robot_info(arm: ArmConfig) -> dict:
 def _part_info(part) -> dict:
     """A parametric part as `flexasm.geometry.parts:name(k=v, ...)`, so a reader rebuilds it exactly."""
     args = ", ".join(f"{k}={v!r}" for k, v in sorted(part.params.items()))
-    return {"name": part.name, "generator": f"flexasm.geometry.parts:{part.name}({args})", "mesh_sha256": part.mesh_hash}
+    return {"name": part.name, "generator": f"flexasm.geometry.parts:{part.name}({args})",
+            "mesh_sha256": part.mesh_hash}
 
 
 def recording_meta(inst: ScenarioInstance, seed: int | None):

@@ -180,7 +180,9 @@ class RunState:
         if isinstance(self.phase, Follow):
             phase = f"path point {self.exe.l + 1}/{len(self.skill.path)}"
         diag = self.diag
-        return {"t": self.m.t - self.t0, "phase": phase + (f" (retry {self.counts.retries})" if self.counts.retries else ""),
+        if self.counts.retries:
+            phase += f" (retry {self.counts.retries})"
+        return {"t": self.m.t - self.t0, "phase": phase,
                 "goal_distance_mm": 1e3 * self.dist,
                 "spread_mm": 1e3 * float(np.max(diag.spread[:3])) if diag else None,
                 "ess": diag.ess if diag else None}
