@@ -12,7 +12,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from flexasm.errors import ConfigError, RecordingError
+from flexasm.errors import (ConfigError, RecordingError, check_fraction, check_in, check_integer, check_nonnegative,
+                            check_optional_positive, check_positive)
 from flexasm.estimation.filter import ParticleFilter, normalise
 from flexasm.estimation.initial import gaussian, uniform_box
 from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ContactGated, ForceProjection,
@@ -127,70 +128,40 @@ class EstimatorConfig:
     support_margin: float = 0.0
 
     def __post_init__(self):
-        if self.policy not in POLICIES:
-            raise ConfigError("policy", self.policy, f"must be one of {', '.join(POLICIES)}")
+        check_in(self, "policy", POLICIES, f"must be one of {', '.join(POLICIES)}")
         if self.n < 1:
             raise ConfigError("N", self.n, "must be >= 1")
-        for name in ("sigma_p", "sigma_g", "sigma_b", "sigma_tau", "sigma_d", "d_t", "stiffness", "voxel_size"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "must be a finite number > 0")
-        if not (np.isfinite(self.mu) and self.mu >= 0):
-            raise ConfigError("mu", self.mu, "must be a finite number >= 0 (the Coulomb coefficient of the parts)")
-        for name in ("point_spacing", "edge_spacing"):
-            v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "must be null or a finite length > 0 in m")
-        if self.contact_application not in ("deepest", "pressure"):
-            raise ConfigError("contact_application", self.contact_application, "must be 'deepest' or 'pressure'")
-        if self.point_estimate not in ("mean", "mode"):
-            raise ConfigError("point_estimate", self.point_estimate, "must be 'mean' or 'mode'")
-        if not (np.isfinite(self.mode_radius) and self.mode_radius > 0):
-            raise ConfigError("mode_radius", self.mode_radius, "must be a finite length > 0 in m")
-        if not (np.isfinite(self.support_margin) and self.support_margin >= 0):
-            raise ConfigError("support_margin", self.support_margin, "must be a finite length >= 0 in m")
-        if self.miss_rule not in ("disc", "silhouette"):
-            raise ConfigError("miss_rule", self.miss_rule, "must be 'disc' or 'silhouette'")
-        if self.occlusion_rule not in ("particle", "detection"):
-            raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' (Pub. 4) or 'detection'")
-        if self.search_period is not None and not (np.isfinite(self.search_period) and self.search_period > 0):
-            raise ConfigError("search_period", self.search_period, "must be null or a finite time > 0 in s")
-        if self.sigma_v_period is not None and not (np.isfinite(self.sigma_v_period) and self.sigma_v_period > 0):
-            raise ConfigError("sigma_v_period", self.sigma_v_period, "must be null or a finite time > 0 in s")
-        if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
-            raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
-        if not (np.isfinite(self.start_rate) and self.start_rate >= 0):
-            raise ConfigError("start_rate", self.start_rate, "must be a finite rate >= 0 in 1/s")
-        if not (np.isfinite(self.max_speed) and self.max_speed >= 0):
-            raise ConfigError("max_speed", self.max_speed, "must be a finite speed >= 0 in m/s")
+        check_positive(self, "sigma_p", "sigma_g", "sigma_b", "sigma_tau", "sigma_d", "d_t", "stiffness", "voxel_size")
+        check_nonnegative(self, "mu", problem="must be a finite number >= 0 (the Coulomb coefficient of the parts)")
+        check_optional_positive(self, "point_spacing", "edge_spacing", quantity="length", unit="m")
+        check_in(self, "contact_application", ("deepest", "pressure"))
+        check_in(self, "point_estimate", ("mean", "mode"))
+        check_positive(self, "mode_radius", quantity="length", unit="m")
+        check_nonnegative(self, "support_margin", quantity="length", unit="m")
+        check_in(self, "miss_rule", ("disc", "silhouette"))
+        check_in(self, "occlusion_rule", ("particle", "detection"), "must be 'particle' (Pub. 4) or 'detection'")
+        check_optional_positive(self, "search_period", "sigma_v_period", quantity="time", unit="s")
+        check_nonnegative(self, "stop_rate", "start_rate", quantity="rate", unit="1/s")
+        check_nonnegative(self, "max_speed", quantity="speed", unit="m/s")
         if self.start_rate > 0 and not (self.max_speed > 0 and self.sigma_v > 0):
             raise ConfigError("start_rate", self.start_rate, "needs max_speed > 0 and sigma_v > 0")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
-        if self.memory_keyframes is not None and not (isinstance(self.memory_keyframes, int)
-                                                      and self.memory_keyframes >= 1):
-            raise ConfigError("memory_keyframes", self.memory_keyframes, "must be null or an integer >= 1")
+        check_integer(self, "memory_keyframes", minimum=1, optional=True)
         if self.memory_keyframes is not None and self.state == "constant-velocity":
             raise ConfigError("memory_keyframes", self.memory_keyframes,
                               "needs a static state: a moving part's past contacts say nothing about where it is now")
-        if not 0.0 <= self.reset_share <= 1.0:
-            raise ConfigError("reset_share", self.reset_share, "must be in [0, 1]")
-        if self.sigma_f is not None and not (np.isfinite(self.sigma_f) and self.sigma_f > 0):
-            raise ConfigError("sigma_f", self.sigma_f, "must be null or a finite force > 0 in N")
+        check_fraction(self, "reset_share")
+        check_optional_positive(self, "sigma_f", quantity="force", unit="N")
         if not _valid_support_fit(self.support_fit):
             raise ConfigError("support_fit", self.support_fit,
                               "must be null, 'hull' or a finite number > 0 (standard deviations)")
-        if self.torque_correlation_s is not None and not (np.isfinite(self.torque_correlation_s)
-                                                          and self.torque_correlation_s > 0):
-            raise ConfigError("torque_correlation_s", self.torque_correlation_s, "must be null or a time > 0 in s")
-        if self.search_tau is not None and not (np.isfinite(self.search_tau) and self.search_tau > 0):
-            raise ConfigError("search_tau", self.search_tau, "must be null or a finite torque > 0 in Nm")
+        check_optional_positive(self, "torque_correlation_s", problem="must be null or a time > 0 in s")
+        check_optional_positive(self, "search_tau", quantity="torque", unit="Nm")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
-        if self.init not in ("uniform", "gaussian"):
-            raise ConfigError("init", self.init, "must be 'uniform' or 'gaussian'")
-        if self.state not in ("position", "pose", "constant-velocity"):
-            raise ConfigError("state", self.state, "must be 'position', 'pose' or 'constant-velocity'")
+        check_in(self, "init", ("uniform", "gaussian"))
+        check_in(self, "state", ("position", "pose", "constant-velocity"))
         dim = 3 if self.state == "position" else 6
         if self.state == "constant-velocity":  # 3 position values: the part starts at rest
             for name in ("init_half_width", "init_offset"):
