@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexasm.errors import ConfigError
+from flexasm.errors import ConfigError, check_nonnegative, check_positive
 from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
 
@@ -61,12 +61,8 @@ class ContactMemory:
     def __post_init__(self):
         if not (isinstance(self.capacity, int) and self.capacity >= 1):
             raise ConfigError("memory_keyframes", self.capacity, "must be an integer >= 1")
-        for name in ("pose_step", "rot_step", "force_step", "repeat_cap"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(f"memory.{name}", v, "must be a finite number > 0")
-        if not (np.isfinite(self.min_move) and self.min_move >= 0):
-            raise ConfigError("memory.min_move", self.min_move, "must be a finite length >= 0 in m")
+        check_positive(self, "pose_step", "rot_step", "force_step", "repeat_cap", prefix="memory.")
+        check_nonnegative(self, "min_move", quantity="length", unit="m", prefix="memory.")
 
     # ------------------------------------------------------------------ the particles' memory likelihood
     def _ll(self, X: np.ndarray, kf: _Keyframe) -> np.ndarray:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexasm.errors import ConfigError
+from flexasm.errors import ConfigError, check_nonnegative, check_optional_positive, check_positive
 from flexasm.robot.interface import Measurement
 
 FREE, CONTACT, INVALID = 0, 1, 2  # eq. 3.19, as returned by the contact model
@@ -140,14 +140,9 @@ class ConstantVelocity:
 
     def __post_init__(self):
         self.sigma = _sigma(self.sigma, 6, "sigma_x")
-        if self.period is not None and not (np.isfinite(self.period) and self.period > 0):
-            raise ConfigError("period", self.period, "must be null or a finite time > 0 in s")
-        if not (np.isfinite(self.stop_rate) and self.stop_rate >= 0):
-            raise ConfigError("stop_rate", self.stop_rate, "must be a finite rate >= 0 in 1/s")
-        if not (np.isfinite(self.start_rate) and self.start_rate >= 0):
-            raise ConfigError("start_rate", self.start_rate, "must be a finite rate >= 0 in 1/s")
-        if not (np.isfinite(self.max_speed) and self.max_speed >= 0):
-            raise ConfigError("max_speed", self.max_speed, "must be a finite speed >= 0 in m/s")
+        check_optional_positive(self, "period", quantity="time", unit="s")
+        check_nonnegative(self, "stop_rate", "start_rate", quantity="rate", unit="1/s")
+        check_nonnegative(self, "max_speed", quantity="speed", unit="m/s")
         if self.start_rate > 0 and not (self.max_speed > 0 and np.any(self.sigma[1::2] > 0)):
             raise ConfigError("start_rate", self.start_rate, "needs max_speed > 0 and a velocity sigma > 0 on an "
                               "axis to start along")
@@ -240,8 +235,7 @@ class ContactGated:
     tau_contact: float = 3.0  # Nm, about twice the sensor noise's norm (0.5 Nm per joint of 7)
 
     def __post_init__(self):
-        if not (np.isfinite(self.tau_contact) and self.tau_contact > 0):
-            raise ConfigError("tau_contact", self.tau_contact, "must be a finite torque > 0 in Nm")
+        check_positive(self, "tau_contact", quantity="torque", unit="Nm")
 
     def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
         if np.linalg.norm(measurement.tau_ext) < self.tau_contact:
