@@ -74,7 +74,8 @@ def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
 ROUND_PUB5 = "round-peg-1mm"  # Publication 5 Table I: 79 mm, 1 mm clearance
 
 
-def locally_guided_cases(strategy: str = "locally-guided", which=("round", "profile"), quick: bool = False) -> list[Case]:
+def locally_guided_cases(strategy: str = "locally-guided", which=("round", "profile"),
+                         quick: bool = False) -> list[Case]:
     """Publication 5's grids: round peg 5 x 5 hole offsets at 10 mm in x, y (uniform 40 x 40 x 10 mm);
     profile 20 runs, Gaussian sigma = 2 mm, on a 5 x 4 grid at 2 mm (one sigma; the paper's "10 mm grid" is
     5 sigma of its own uncertainty: docs/decisions.md, "Profile grid spacing").

@@ -7,7 +7,8 @@ from typing import Literal
 
 import numpy as np
 
-from flexasm.errors import ConfigError
+from flexasm.errors import (ConfigError, check_fraction, check_in, check_integer, check_nonnegative,
+                            check_optional_nonnegative, check_optional_positive, check_positive)
 from flexasm.estimation.offline import EstimatorConfig
 from flexasm.robot.interface import Oscillation
 
@@ -68,20 +69,6 @@ class Uncertainty:
 # floor of 0.3 N and the force projection (docs/decisions.md: "Coulomb friction in the likelihood",
 # "Adaptive tempering (ESS floor)", "Force projection").
 PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, force_projection=True)
-
-
-def _positive(cfg, *names: str) -> None:
-    for name in names:
-        v = getattr(cfg, name)
-        if not (np.isfinite(v) and v > 0):
-            raise ConfigError(name, v, "must be a finite number > 0")
-
-
-def _null_or_positive(cfg, quantity: str, unit: str, *names: str, zero_ok: bool = False) -> None:
-    for name in names:
-        v = getattr(cfg, name)
-        if v is not None and not (np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
-            raise ConfigError(name, v, f"must be null or a finite {quantity} {'>=' if zero_ok else '>'} 0 in {unit}")
 
 
 @dataclass(frozen=True)
@@ -192,22 +179,15 @@ class InsertConfig:
             object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
         if not isinstance(self.oscillation, Oscillation):
             raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
-        if self.strategy not in STRATEGIES:
-            raise ConfigError("strategy", self.strategy, f"must be one of {', '.join(STRATEGIES)}")
-        _positive(self, "command_rate_hz", "max_linear_velocity", "goal_tolerance", "no_progress_s", "timeout_s",
-                  "progress_m", "goal_rotation_tolerance", "goal_max_spread", "retry_after_s", "retreat", "retreat_s",
-                  "retry_exclusion", "verify_s", "verify_sink", "stall_check_within")
-        if not (np.isfinite(self.guide_force) and self.guide_force >= 0):
-            raise ConfigError("guide_force", self.guide_force, "must be a finite force >= 0 in N")
-        _null_or_positive(self, "force", "N", "approach_force", "free_force")
-        _null_or_positive(self, "length", "m", "touchdown_margin", zero_ok=True)
-        _null_or_positive(self, "rate", "Hz", "filter_rate_hz")
-        _null_or_positive(self, "length", "m", "verify_lateral")
-        for name in ("retries", "camera_recoveries"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 0):
-                raise ConfigError(name, v, "must be an integer >= 0")
-        if not 0.0 <= self.retry_keep <= 1.0:
-            raise ConfigError("retry_keep", self.retry_keep, "must be in [0, 1]")
-        if self.collapse_steps < 1:
-            raise ConfigError("collapse_steps", self.collapse_steps, "must be >= 1")
+        check_in(self, "strategy", STRATEGIES, f"must be one of {', '.join(STRATEGIES)}")
+        check_positive(self, "command_rate_hz", "max_linear_velocity", "goal_tolerance", "no_progress_s", "timeout_s",
+                       "progress_m", "goal_rotation_tolerance", "goal_max_spread", "retry_after_s", "retreat",
+                       "retreat_s", "retry_exclusion", "verify_s", "verify_sink", "stall_check_within")
+        check_nonnegative(self, "guide_force", quantity="force", unit="N")
+        check_optional_positive(self, "approach_force", "free_force", quantity="force", unit="N")
+        check_optional_nonnegative(self, "touchdown_margin", quantity="length", unit="m")
+        check_optional_positive(self, "filter_rate_hz", quantity="rate", unit="Hz")
+        check_optional_positive(self, "verify_lateral", quantity="length", unit="m")
+        check_integer(self, "retries", "camera_recoveries")
+        check_fraction(self, "retry_keep")
+        check_integer(self, "collapse_steps", minimum=1)
