@@ -236,7 +236,7 @@ def _pub4_sensor(inst, wc) -> CameraSensor:
 
 
 @pytest.mark.parametrize("name, D_C_mm", [
-    ("square-peg", (-47.0, -33.0, 36.0)),  # the peg's image over the far rim (session 24's lost opening)
+    ("square-peg", (-47.0, -33.0, 36.0)),  # the peg's image over the far rim: no whole opening
     ("square-peg", (0.0, -20.0, 20.0)),  # half the opening behind the peg
     ("round-peg", (-30.0, -20.0, 30.0)),
     ("round-in-square", (-20.0, 0.0, 20.0)),
@@ -249,10 +249,10 @@ def test_rim_fit_finds_a_partly_hidden_opening_near_the_last_detection(name, D_C
         uv = _true_uv(sensor, wc)
         assert sensor.detect(img, t=0.0) is None  # no whole opening: the blob detector alone loses it
         assert sensor.detect(img, t=0.0, self_mask=own) is None  # nor the rim fit without an earlier detection
-        sensor._track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)  # the last detection, 0.5 s ago, 7 px off
+        sensor.detector.track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)  # the last detection, 0.5 s ago, 7 px off
         det = sensor.detect(img, t=0.5, self_mask=own)
         # Far from the last detection (beyond the search radius) it reports nothing rather than something else.
-        sensor._track = (uv[0] + 150.0, uv[1], 0.4)
+        sensor.detector.track = (uv[0] + 150.0, uv[1], 0.4)
         far = sensor.detect(img, t=0.5, self_mask=own)
     finally:
         sensor.close()
@@ -274,12 +274,13 @@ def test_covered_opening_is_found_by_the_part_outline(name, D_C_mm):
     try:
         img, own = sensor.render(), sensor.self_mask()
         uv = _true_uv(sensor, wc)
-        sensor._track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)
-        mask = sensor._part_mask(img)
-        assert sensor._whole_opening(mask, own) is None
-        assert sensor._rim_fit(mask, own, 0.1, sensor._outlines[0]) is None  # the opening's own rim: refused
+        sensor.detector.track = (uv[0] + 6.0, uv[1] - 4.0, 0.0)
+        mask = sensor.detector.part_mask(img)
+        assert sensor.detector.whole_opening(mask, own) is None
+        opening = sensor.detector.outlines[0]
+        assert sensor.detector.rim_fit(mask, own, 0.1, opening) is None  # the opening's own rim: refused
         det = sensor.detect(img, t=0.1, self_mask=own)
-        sensor._track = (uv[0] - 150.0, uv[1], 0.0)
+        sensor.detector.track = (uv[0] - 150.0, uv[1], 0.0)
         far = sensor.detect(img, t=0.1, self_mask=own)
     finally:
         sensor.close()
@@ -299,7 +300,7 @@ def test_publication_4_detector_loses_the_covered_opening():
         pytest.skip(sensor.mode_reason)
     try:
         uv = _true_uv(sensor, wc)
-        sensor._track = (uv[0], uv[1], 0.0)  # just seen: only the fits would use it
+        sensor.detector.track = (uv[0], uv[1], 0.0)  # just seen: only the fits would use it
         assert sensor.maybe_detect(0.1) is None
     finally:
         sensor.close()
@@ -326,16 +327,16 @@ def test_modality_comparison_repeats_the_moving_camera_rows_with_publication_4s_
 
 
 def test_outer_outline_normals_point_into_the_top_face():
-    from flexasm.sim.camera_sensor import _outline_samples
+    from flexasm.perception import outline_samples
 
     mesh = get_scenario("square-peg").build(np.zeros(6)).workcell.env.mesh
     for which, half in (("opening", 0.040), ("outer", 0.070)):
-        p, n = _outline_samples(mesh, -1e-4, 1e-3, which=which)
+        p, n = outline_samples(mesh, -1e-4, 1e-3, which=which)
         assert np.allclose(np.abs(p[:, :2]).max(axis=1), half, atol=1e-6)  # on the square of that half width
         inward = np.sum(n[:, :2] * -p[:, :2], axis=1) > 0
         assert np.all(inward == (which == "outer"))  # the face lies outside the opening, inside the outline
     profile = get_scenario("profile-fixture").build(np.zeros(6)).workcell.env.mesh
-    assert len(_outline_samples(profile, -1e-4, which="outer")[0]) == 0  # no opening there: nothing to fit
+    assert len(outline_samples(profile, -1e-4, which="outer")[0]) == 0  # no opening there: nothing to fit
 
 
 def test_self_mask_covers_the_held_part_and_not_the_hole():
@@ -353,7 +354,7 @@ def test_self_mask_covers_the_held_part_and_not_the_hole():
 
 
 def test_a_block_with_one_hole_has_one_opening():
-    from flexasm.sim.camera_sensor import hole_openings
+    from flexasm.perception import hole_openings
 
     mesh = get_scenario("square-peg").build(np.zeros(6)).workcell.env.mesh
     (opening,) = hole_openings(mesh, -1e-4)  # not the block's outline too, whose centroid lies in the hole

@@ -17,11 +17,10 @@ just below the rim, the part's own cross-section there. It is scenery drawn from
 geometry at its true pose, like the rest of the image; the detector only sees
 pixels, and anything above the hole (the peg, the arm) still hides it.
 
-Where the arm or the held part hides part of the opening (the peg approaching it), the detector fits the
-opening's known outline to the rim still seen, near the last detection (`CameraSensor._rim_fit`); the robot's
-own silhouette, which a real robot draws from its model at the measured joints, tells its edges from the rim.
-Where the held part covers the opening altogether (a peg as wide as the hole, right above it), the part's own
-outer outline on its top face is fitted the same way: the part is rigid, so its outline locates C as well.
+The detector itself is `flexasm.perception.HoleDetector`: it gets the image, the calibrated camera and
+the robot's own silhouette (`flexasm.perception.RobotSilhouette`), drawn from the robot's model at the
+measured joint positions, the grasp and the held part's mesh, as a real system would; this module only
+takes the pictures and hands them over.
 
 Where offscreen rendering is unavailable (no OSMesa/EGL, or `render=False`)
 the sensor falls back to projecting the true hole centre with Gaussian pixel
@@ -39,22 +38,21 @@ import platform
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cv2
 import mujoco
 import numpy as np
-import trimesh
 
 from flexasm.errors import ConfigError
 from flexasm.estimation.camera import PinholeCamera
 from flexasm.geometry import se3
+from flexasm.perception import HoleDetector, HoleDetectorConfig, RobotSilhouette, hole_openings
 from flexasm.robot.interface import CameraDetection
 from flexasm.sim.scenarios import TABLE_XY
 from flexasm.sim.view import RenderingUnavailable
 from flexasm.sim.workcell import Workcell
 
 
-# MuJoCo aborts the whole process when a second GL context is tried after one failed (measured with GLFW
-# and no display), so the first failure is remembered for the process, and GLFW without a display is not tried.
+# MuJoCo aborts the whole process when a second GL context is tried after one failed (GLFW without a display
+# does), so the first failure is remembered for the process, and GLFW without a display is not tried.
 _gl_failure: str | None = None
 
 
@@ -89,6 +87,9 @@ def looking_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return se3.make_pose(np.column_stack([x, np.cross(z, x), z]), p)
 
 
+_DETECTOR = HoleDetectorConfig()
+
+
 @dataclass(frozen=True)
 class CameraSensorConfig:
     """Camera and detector settings; defaults from Publication 4 Sec. 6.1 unless noted."""
@@ -106,22 +107,18 @@ class CameraSensorConfig:
     fallback_sigma_px: float = 1.0  # px, fallback noise; flexasm's choice, about the rendered detector's error
     occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2: the held part this close to the hole centre hides it
     render: bool | None = None  # None: render when possible, else fall back; False: always fall back
-    # Detector: the aluminium part is unsaturated and bright; the table (beige), the arm (orange) and the
-    # floor (dark) are not. The hole opening is a hole in the part's top face.
-    part_max_saturation: int = 30  # of 255, HSV
-    part_min_value: int = 120  # of 255, HSV
-    min_hole_area_px: float = 200.0  # px^2, smaller holes in the mask are noise
-    min_solidity: float = 0.9  # area / convex-hull area: a hole cut by an occluder is not reported
-    # The rim fit (flexasm's addition, session 25): where the arm or the held part hides part of the opening,
-    # the opening's known outline, placed on the entrance plane of the nominal pose, is fitted to the rim
-    # still visible, near the last detection. The robot knows where its own body is in the image (its model
-    # at the measured joints, drawn through the calibrated camera, `self_margin_px` wider for the calibration
-    # error): edges there are its silhouette, not the rim. 0 s: whole openings only (Publication 4).
-    track_s: float = 2.0  # s after the last detection in which the rim fit may look for the hole
-    search_px: float = 12.0  # px, the search radius right after a detection
-    search_px_s: float = 40.0  # px/s the radius grows since (20 mm/s at the hole, twice Publication 4's top speed)
-    rim_min_fraction: float = 0.4  # of the outline that must be seen on the rim
-    self_margin_px: int = 10  # px the robot's own silhouette is widened (6 px calibration error, plus 4)
+    # The detector (`flexasm.perception.HoleDetectorConfig`, where each value's source is given); `track_s` 0:
+    # whole openings only (Publication 4's detector).
+    part_max_saturation: int = _DETECTOR.part_max_saturation
+    part_min_value: int = _DETECTOR.part_min_value
+    min_hole_area_px: float = _DETECTOR.min_hole_area_px
+    min_solidity: float = _DETECTOR.min_solidity
+    track_s: float = _DETECTOR.track_s
+    search_px: float = _DETECTOR.search_px
+    search_px_s: float = _DETECTOR.search_px_s
+    rim_min_fraction: float = _DETECTOR.rim_min_fraction
+    # The robot's own silhouette (`flexasm.perception.RobotSilhouette`), widened for the calibration error.
+    self_margin_px: int = 10  # px: 6 px calibration error (`insertion_campaign.PUB4_CAMERA_ERROR`), plus 4
     dark_cap_depth: float = 0.5e-3  # m below the entrance C where the hole's darkness is painted
     dark_cap_rgb: tuple[float, float, float] = (0.08, 0.08, 0.09)  # the look of a 60 mm deep blind hole
     # Calibration error: `H_BV` is the pose the program was calibrated to (what the estimator uses); the
@@ -148,17 +145,22 @@ class CameraSensorConfig:
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise ConfigError(f"camera.{name}", getattr(self, name), "needs three finite numbers")
             object.__setattr__(self, name, tuple(float(a) for a in v))
-        if not (self.track_s >= 0 and self.search_px >= 0 and self.search_px_s >= 0 and self.self_margin_px >= 0):
-            raise ConfigError("camera.track_s", (self.track_s, self.search_px, self.search_px_s, self.self_margin_px),
-                              "the rim fit's time, search radii and margin must be >= 0")
-        if not 0.0 < self.rim_min_fraction <= 1.0:
-            raise ConfigError("camera.rim_min_fraction", self.rim_min_fraction, "must lie in (0, 1]")
+        if not self.self_margin_px >= 0:
+            raise ConfigError("camera.self_margin_px", self.self_margin_px, "must be >= 0")
+        self.detector()  # checks the detector's settings
         if not self.fallback_sigma_px >= 0 or not self.occlusion_px >= 0:
             raise ConfigError("camera.fallback_sigma_px", (self.fallback_sigma_px, self.occlusion_px),
                               "noise and occlusion radius must be >= 0")
 
+    def detector(self) -> HoleDetectorConfig:
+        """The detector's settings."""
+        return HoleDetectorConfig(
+            part_max_saturation=self.part_max_saturation, part_min_value=self.part_min_value,
+            min_hole_area_px=self.min_hole_area_px, min_solidity=self.min_solidity, track_s=self.track_s,
+            search_px=self.search_px, search_px_s=self.search_px_s, rim_min_fraction=self.rim_min_fraction)
+
     def pinhole(self) -> PinholeCamera:
-        """The calibrated camera: the model the estimator is given."""
+        """The calibrated camera: the model the estimator and the detector are given."""
         return PinholeCamera.from_fovy(self.H_BV, self.fovy_deg, self.width, self.height)
 
     def true_pinhole(self) -> PinholeCamera:
@@ -169,7 +171,7 @@ class CameraSensorConfig:
 
 
 class CameraSensor:
-    """Renders the workcell from the fixed camera and detects the hole centre.
+    """Renders the workcell from the fixed camera and hands the image to the hole detector.
 
     `H_BCbar`: the nominal hole pose the program assumes, checked to be in
     view before any run (default: the workcell's true pose at construction).
@@ -180,27 +182,22 @@ class CameraSensor:
         self.wc = workcell
         self.cfg = config
         self.rng = rng  # the fallback's pixel noise
-        self._camera = self.cfg.true_pinhole()  # renders and detects; the estimator gets `cfg.pinhole()`
+        self._camera = self.cfg.true_pinhole()  # takes the images; the estimator and the detector get `cfg.pinhole()`
         self._H_BCbar = workcell.H_BC() if H_BCbar is None else np.asarray(H_BCbar, dtype=float)
         self._check_geometry(self._H_BCbar)
         self._period = 1.0 / self.cfg.rate_hz
         self._next_t = 0.0
         self.n_detections = 0
         self.n_misses = 0  # images in which no hole was found (occluded, out of view)
-        self.n_rim_fits = 0  # detections by the rim fit (the opening partly hidden), either outline
-        self.n_outline_fits = 0  # of those: by the part's outer outline (the opening hidden altogether)
         self.last_frame_t: float | None = None
         self._renderer: mujoco.Renderer | None = None
-        self._self_renderer: mujoco.Renderer | None = None
-        self._track: tuple[float, float, float] | None = None  # (u, v, t) of the last detection
-        # The outline of the opening the detector reports, just below the entrance, and its normals away from
-        # the opening (towards the top face), in C; the rim fit's model. Then the part's outer outline at the
-        # same height, its normals into the top face too.
-        mesh = workcell.cfg.env.mesh
-        self._outlines = [_outline_samples(mesh, -1e-4, spacing=1e-3),
-                          _outline_samples(mesh, -1e-4, spacing=1e-3, which="outer")]
+        wcfg = workcell.cfg
+        # What the robot knows of itself and the part: the detector and the robot's silhouette, no sim state.
+        self.detector = HoleDetector(self.cfg.pinhole(), wcfg.env.mesh, self._H_BCbar, self.cfg.detector())
+        self.silhouette = RobotSilhouette(workcell.robot_model, wcfg.held.mesh, wcfg.H_AD,
+                                          margin_px=self.cfg.self_margin_px)
         # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
-        self._cap_C = _fan_triangles(hole_openings(workcell.cfg.env.mesh, -self.cfg.dark_cap_depth),
+        self._cap_C = _fan_triangles(hole_openings(wcfg.env.mesh, -self.cfg.dark_cap_depth),
                                      -self.cfg.dark_cap_depth)
         self.mode: Literal["rendered", "fallback"] = "fallback"
         self.mode_reason = "config.render is False"
@@ -218,6 +215,16 @@ class CameraSensor:
         """The camera that takes the images (ground truth); the estimator's model is `cfg.pinhole()`, the
         same where the calibration error is zero."""
         return self._camera
+
+    @property
+    def n_rim_fits(self) -> int:
+        """Detections by the rim fit (the opening partly hidden), either outline."""
+        return self.detector.n_rim_fits
+
+    @property
+    def n_outline_fits(self) -> int:
+        """Of the rim fits: by the part's outer outline (the opening hidden altogether)."""
+        return self.detector.n_outline_fits
 
     # -- configuration checks ------------------------------------------------------
     def _check_geometry(self, H_BCbar: np.ndarray) -> None:
@@ -266,33 +273,16 @@ class CameraSensor:
         self._add_dark_cap(r.scene)
         return r.render()
 
-    def self_mask(self) -> np.ndarray:
+    def self_mask(self, q: np.ndarray | None = None) -> np.ndarray:
         """(height, width) bool: where the robot's own body (the arm and the held part) lies in the image.
 
-        What a real robot has from its model at the measured joint positions, drawn through the calibrated
-        camera (`cfg.pinhole()`), not the one that takes the images; drawn at a quarter of the resolution
-        (the segmentation pass costs twice the colour image at full size) and widened by `self_margin_px`.
+        Drawn by `flexasm.perception.RobotSilhouette` from the robot's model at the joint positions q
+        (default: the arm's joint positions now, what its encoders report), through the calibrated camera
+        (`cfg.pinhole()`), not the one that takes the images, and widened by `self_margin_px`.
         """
-        if self._renderer is None:
-            raise RenderingUnavailable(f"camera runs in fallback mode: {self.mode_reason}")
-        k, cam = _SELF_MASK_SCALE, self.cfg.pinhole()
-        if self._self_renderer is None:
-            self._self_renderer = mujoco.Renderer(self.wc.model, height=-(-cam.height // k), width=-(-cam.width // k))
-            m = self.wc.model
-            self._self_geoms = np.flatnonzero(~np.isin(m.geom_bodyid, (0, self.wc.env_body)))
-        r = self._self_renderer
-        small = PinholeCamera(cam.H_BV, cam.fx / k, cam.fy / k, cam.cx / k, cam.cy / k, r.width, r.height)
-        r.update_scene(self.wc.data, scene_option=self._option)
-        _set_gl_camera(r.scene, small)
-        r.enable_segmentation_rendering()
-        try:
-            seg = r.render()
-        finally:
-            r.disable_segmentation_rendering()
-        own = (seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[:, :, 0], self._self_geoms)
-        big = cv2.resize(own.astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-        d = 2 * self.cfg.self_margin_px + 1
-        return cv2.dilate(big, np.ones((d, d), np.uint8)).astype(bool)
+        if q is None:
+            q = self.wc.data.qpos[self.wc.qpos_ids]
+        return self.silhouette.mask(self.cfg.pinhole(), q)
 
     def _add_dark_cap(self, scene: mujoco.MjvScene) -> None:
         H_BC = self.wc.H_BC()
@@ -310,152 +300,17 @@ class CameraSensor:
             scene.ngeom += 1
 
     def close(self) -> None:
-        for r in (self._renderer, self._self_renderer):
-            if r is not None:
-                r.close()
-        self._renderer = self._self_renderer = None
+        if self._renderer is not None:
+            self._renderer.close()
+        self._renderer = None
 
     # -- detection -----------------------------------------------------------------
     def detect(self, image: np.ndarray, t: float, self_mask: np.ndarray | None = None) -> CameraDetection | None:
-        """Centre of the hole opening in an RGB image, or None where it is not seen.
+        """Centre of the hole opening in an RGB image, or None where it is not seen (`HoleDetector.detect`).
 
-        The part's top face is a bright, unsaturated region; the opening is a
-        hole in it (`RETR_CCOMP` lists such holes as child contours). The hole's
-        walls and floor show inside it, so its outer boundary is the rim of the
-        opening, and the centroid of that contour is the projection of the
-        opening's centre C (a circle parallel to the image plane projects to a
-        circle about the projected centre). Blob centre as in Pub. 4 Sec. 4.5 ("the center of the area").
-
-        self_mask: where the robot's own body lies in the image (`self_mask()`). An opening whose rim
-        touches it is not whole (a straight cut across a square opening leaves a convex blob, off centre);
-        where none is whole, the opening's outline is fitted to the rim still seen (`_rim_fit`). None:
-        whole openings only, the robot's body unknown.
+        self_mask: where the robot's own body lies in the image (`self_mask()`); None: whole openings only.
         """
-        mask = self._part_mask(image)
-        uv = self._whole_opening(mask, self_mask)
-        if uv is None and self_mask is not None:
-            for k, outline in enumerate(self._outlines):
-                uv = self._rim_fit(mask, self_mask, t, outline)
-                if uv is not None:
-                    self.n_rim_fits += 1
-                    self.n_outline_fits += k == 1
-                    break
-        if uv is None:
-            return None
-        self._track = (float(uv[0]), float(uv[1]), float(t))
-        return CameraDetection(t=float(t), u=float(uv[0]), v=float(uv[1]))
-
-    def _part_mask(self, image: np.ndarray) -> np.ndarray:
-        cfg = self.cfg
-        hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
-        return (hsv[:, :, 1] <= cfg.part_max_saturation) & (hsv[:, :, 2] >= cfg.part_min_value)
-
-    def _whole_opening(self, mask: np.ndarray, self_mask: np.ndarray | None) -> tuple[float, float] | None:
-        cfg = self.cfg
-        contours, hierarchy = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-        best, best_area = None, cfg.min_hole_area_px
-        for c, (_, _, _, parent) in zip(contours, hierarchy[0] if hierarchy is not None else ()):
-            if parent < 0:
-                continue  # an outer boundary, not a hole in a part
-            area = cv2.contourArea(c)
-            if area < best_area:
-                continue
-            if self_mask is not None and self_mask[c[:, 0, 1], c[:, 0, 0]].any():
-                continue  # the robot's body borders it: part of the opening may lie behind it
-            hull = cv2.contourArea(cv2.convexHull(c))
-            if hull > 0 and area / hull >= cfg.min_solidity:
-                best, best_area = c, area
-        if best is None:
-            return None
-        mom = cv2.moments(best)
-        # Contour points are pixel indices; pixel (i, j) covers [i, i+1) x [j, j+1) in the model's coordinates.
-        return mom["m10"] / mom["m00"] + 0.5, mom["m01"] / mom["m00"] + 0.5
-
-    def _rim_fit(self, part: np.ndarray, own: np.ndarray, t: float,
-                 outline: tuple[np.ndarray, np.ndarray]) -> tuple[float, float] | None:
-        """The opening's centre from the part of an outline that is seen, near the last detection, or None.
-
-        outline: points (M, 3) in C on the entrance plane and their normals (M, 3) into the top face: the
-        opening's rim, or the part's outer outline (`_outline_samples`).
-
-        The outline (`_outline_samples`) is placed on the entrance plane of the nominal pose H_BCbar where the
-        last detection's ray meets it and projected through the calibrated camera; then shifted in the image
-        to where most of its points lie on the rim (a top-face pixel next to one that is neither top face nor
-        robot) with the face outside and the opening inside, and refined to the sub-pixel. Accepted only if
-        `rim_min_fraction` of the outline is seen, the seen rim fixes both image directions (not one straight
-        edge) and no top face shows inside the fitted outline.
-        """
-        cfg = self.cfg
-        rim_C, normals_C = outline
-        if self._track is None or t - self._track[2] > cfg.track_s or len(rim_C) == 0:
-            return None
-        u0, v0, t0 = self._track
-        radius = cfg.search_px + cfg.search_px_s * (t - t0)
-        cam = cfg.pinhole()
-        H = self._H_BCbar.copy()
-        o, d = cam.ray(np.array([[u0, v0]]))
-        n = H[:3, 2]
-        H[:3, 3] = o + ((H[:3, 3] - o) @ n) / (d[0] @ n) * d[0]
-        uv_c = cam.project(H[None, :3, 3])[0]
-        P_B = rim_C @ H[:3, :3].T + H[:3, 3]
-        uv = cam.project(P_B)
-        nrm = cam.project(P_B + 1e-3 * normals_C @ H[:3, :3].T) - uv
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(nrm))):
-            return None
-        # The region of interest: the outline wherever the search may put it, plus the polarity probes.
-        lo = np.floor(uv.min(axis=0) - radius - 8).astype(int)
-        hi = np.ceil(uv.max(axis=0) + radius + 8).astype(int)
-        lo = np.maximum(lo, 0)
-        hi = np.minimum(hi, (cam.width, cam.height))
-        if np.any(hi - lo < 8):
-            return None
-        part_r = part[lo[1]:hi[1], lo[0]:hi[0]]
-        free = ~part_r & ~own[lo[1]:hi[1], lo[0]:hi[0]]
-        rim = part_r & cv2.dilate(free.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        dt = cv2.distanceTransform((~rim).astype(np.uint8), cv2.DIST_L2, 5)
-        # Outline points relative to the centre, as indices into the region: a rim pixel is the face's pixel
-        # next to the edge, whose centre lies half a pixel out of the opening; pixel i's centre is at i + 0.5.
-        rel = uv - uv_c + 0.5 * nrm - 0.5 - lo
-        shape = np.array(dt.shape[::-1]) - 1
-
-        def support(centres: np.ndarray) -> np.ndarray:  # (K, 2) centres -> (K, M) outline points on the rim
-            p = centres[:, None, :] + rel[None]
-            ok = np.all((p >= 3) & (p <= shape - 3), axis=2)
-            i = np.clip(np.rint(p).astype(int), 0, shape)
-            out = np.clip(np.rint(p + 3 * nrm).astype(int), 0, shape)  # 3 px out: the face
-            inn = np.clip(np.rint(p - 3 * nrm).astype(int), 0, shape)  # 3 px in: the opening (not the robot)
-            return (ok & (dt[i[..., 1], i[..., 0]] <= 1.5) & part_r[out[..., 1], out[..., 0]]
-                    & free[inn[..., 1], inn[..., 0]])
-
-        def grid(centre, r, step):
-            g = np.arange(-r, r + 1e-9, step)
-            du, dv = np.meshgrid(g, g)
-            keep = du**2 + dv**2 <= r**2 + 1e-9
-            return np.asarray(centre) + np.column_stack([du[keep], dv[keep]])
-
-        c = np.array([u0, v0])
-        for r, step in ((radius, 2.0 if radius > 16 else 1.0), (2.0, 1.0)):
-            cand = grid(c, r, step)
-            c = cand[np.argmax(support(cand).sum(axis=1))]
-        seen = support(c[None])[0]
-        if seen.sum() < cfg.rim_min_fraction * len(seen):
-            return None
-        # Sub-pixel: least squares of the distance to the rim over the points seen (bilinear distance map).
-        cand = grid(c, 1.0, 0.1)
-        p = cand[:, None, :] + rel[seen][None]
-        cost = (_bilinear(dt, p) ** 2).mean(axis=1)
-        c = cand[np.argmin(cost)]
-        rms = float(np.sqrt(cost.min()))
-        ns = nrm[seen]
-        both_ways = np.linalg.eigvalsh(ns.T @ ns / len(ns))[0]
-        # Inside the fitted outline (4 px against the normals) lies the opening, the robot or, for the outer
-        # outline, what surrounds the part; never the top face.
-        inside = np.clip(np.rint(c + rel - 4.5 * nrm).astype(int), 0, shape)
-        face_inside = part_r[inside[:, 1], inside[:, 0]].mean()
-        if rms > 1.0 or both_ways < 0.15 or face_inside > 0.05:
-            return None
-        return float(c[0]), float(c[1])
+        return self.detector.detect(image, t, self_mask)
 
     def detect_fallback(self, t: float) -> CameraDetection | None:
         """The true hole centre projected, with Gaussian pixel noise; None if out of view or occluded.
@@ -473,9 +328,10 @@ class CameraSensor:
         u, v = uv[0] + self.rng.normal(0.0, self.cfg.fallback_sigma_px, 2)
         return CameraDetection(t=float(t), u=float(u), v=float(v), fallback=True)
 
-    def maybe_detect(self, t: float) -> CameraDetection | None:
+    def maybe_detect(self, t: float, q: np.ndarray | None = None) -> CameraDetection | None:
         """A detection from an image taken now, if 1/rate_hz has passed since the last image.
 
+        q: the measured joint positions the robot's silhouette is drawn at (default: the arm's now).
         `last_frame_t` is the time of the latest image taken (set whether or not the hole was found)."""
         if t + 1e-9 < self._next_t:
             return None
@@ -483,7 +339,7 @@ class CameraSensor:
         # Keep the phase (18 images per simulated second at any sample rate); after a long pause restart.
         self._next_t = self._next_t + self._period if self._next_t + self._period > t else t + self._period
         if self.mode == "rendered":
-            det = self.detect(self.render(), t, self.self_mask() if self.cfg.track_s > 0 else None)
+            det = self.detect(self.render(), t, self.self_mask(q) if self.cfg.track_s > 0 else None)
         else:
             det = self.detect_fallback(t)
         if det is None:
@@ -491,50 +347,6 @@ class CameraSensor:
         else:
             self.n_detections += 1
         return det
-
-
-def _section_loops(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
-    """Closed loops (each (n, 2)) of the mesh's cross-section with the plane at height z."""
-    segs = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, z])[:, :, :2]
-
-    def key(p):  # segment ends meet at identical points; rounding makes them hashable
-        return (round(float(p[0]), 7), round(float(p[1]), 7))
-
-    at: dict[tuple, list[int]] = {}
-    for i, (a, b) in enumerate(segs):
-        at.setdefault(key(a), []).append(i)
-        at.setdefault(key(b), []).append(i)
-    unused, loops = set(range(len(segs))), []
-    while unused:
-        i = unused.pop()
-        loop, cur = [segs[i][0]], key(segs[i][1])
-        while True:
-            nxt = [j for j in at[cur] if j in unused]
-            if not nxt:
-                break
-            unused.discard(nxt[0])
-            a, b = segs[nxt[0]]
-            p = b if key(a) == cur else a
-            loop.append(a if key(a) == cur else b)
-            cur = key(p)
-        loops.append(np.array(loop))
-    return loops
-
-
-def hole_openings(mesh: trimesh.Trimesh, z: float) -> list[np.ndarray]:
-    """Outlines (n, 2) of the openings of a part's cross-section at height z: loops inside another loop."""
-    loops = _section_loops(mesh, z)
-    return [loop for i, loop in enumerate(loops) if _inside_another(loops, i)]
-
-
-def _inside_another(loops: list[np.ndarray], i: int) -> bool:
-    """Whether loop i lies inside another of the loops (tested at a point of the loop itself: its centroid
-    may lie inside an inner loop, the outline of a block around its hole)."""
-    c = tuple(float(v) for v in loops[i][0])
-    return any(cv2.pointPolygonTest(other.astype(np.float32), c, False) > 0 for j, other in enumerate(loops) if j != i)
-
-
-_SELF_MASK_SCALE = 4  # the robot's silhouette is drawn at a quarter of the image's resolution
 
 
 def _set_gl_camera(scene: mujoco.MjvScene, cam: PinholeCamera) -> None:
@@ -551,57 +363,6 @@ def _set_gl_camera(scene: mujoco.MjvScene, cam: PinholeCamera) -> None:
         gl.frustum_width = n * 0.5 * W / cam.fx
         gl.frustum_top = n * cam.cy / cam.fy
         gl.frustum_bottom = -n * (H - cam.cy) / cam.fy
-
-
-def _bilinear(img: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """img sampled at fractional indices p (..., 2) = (column, row), clamped to the image."""
-    h, w = img.shape
-    x = np.clip(p[..., 0], 0, w - 1.001)
-    y = np.clip(p[..., 1], 0, h - 1.001)
-    i, j = x.astype(int), y.astype(int)
-    fx, fy = x - i, y - j
-    return ((1 - fx) * (1 - fy) * img[j, i] + fx * (1 - fy) * img[j, i + 1]
-            + (1 - fx) * fy * img[j + 1, i] + fx * fy * img[j + 1, i + 1])
-
-
-def _outline_samples(mesh: trimesh.Trimesh, z: float, spacing: float = 0.5e-3,
-                     which: Literal["opening", "outer"] = "opening") -> tuple[np.ndarray, np.ndarray]:
-    """Points (M, 3) every `spacing` along an outline of the cross-section at height z, in C, and their unit
-    normals (M, 3) pointing into the material (the top face): `opening`, the opening around C's axis (normals
-    away from it); `outer`, the part's outer outline, the largest loop (normals inwards). Empty if there is
-    no such loop (no opening; an outer outline that is the opening's own, a part that is only a ring)."""
-    if which == "outer":
-        loops = _section_loops(mesh, z)
-        outer = [lp for i, lp in enumerate(loops) if not _inside_another(loops, i)]
-        if not outer or len(outer) == len(loops):  # no opening: its outline is all the detector would see
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        pts, nrm = _sampled(max(outer, key=lambda lp: abs(_signed_area(lp))), z, spacing)
-        return pts, -nrm
-    loops = hole_openings(mesh, z)
-    around = [lp for lp in loops if cv2.pointPolygonTest(lp.astype(np.float32), (0.0, 0.0), False) > 0]
-    if not (around or loops):
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    return _sampled(max(around or loops, key=lambda lp: abs(_signed_area(lp))), z, spacing)
-
-
-def _sampled(loop: np.ndarray, z: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points (M, 3) every `spacing` along a closed loop (n, 2) at height z and their outward unit normals."""
-    closed = np.vstack([loop, loop[:1]])
-    seg = np.diff(closed, axis=0)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
-    m = int(np.clip(np.ceil(s[-1] / spacing), 32, 400))
-    at = np.linspace(0.0, s[-1], m, endpoint=False)
-    k = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(seg) - 1)
-    pts = closed[k] + ((at - s[k]) / np.maximum(s[k + 1] - s[k], 1e-12))[:, None] * seg[k]
-    tan = seg[k] / np.linalg.norm(seg[k], axis=1, keepdims=True)
-    out = np.column_stack([tan[:, 1], -tan[:, 0]]) * np.sign(_signed_area(loop))  # right of a CCW loop: outward
-    zeros = np.zeros((m, 1))
-    return np.hstack([pts, zeros + z]), np.hstack([out, zeros])
-
-
-def _signed_area(loop: np.ndarray) -> float:
-    x, y = loop[:, 0], loop[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _fan_triangles(openings: list[np.ndarray], z: float) -> np.ndarray:
