@@ -15,9 +15,8 @@ import pytest
 from flexasm.errors import ConfigError
 from flexasm.estimation.camera import PinholeCamera
 from flexasm.geometry import parts, se3
-from flexasm.perception import (HoleDetector, HoleDetectorConfig, RobotGeometry, RobotSilhouette, hole_openings,
-                                outline_samples)
-from flexasm.perception.self_mask import fill_convex
+from flexasm.perception import (HoleDetector, HoleDetectorConfig, RobotGeometry, RobotSilhouette, fill_convex,
+                                hole_openings)
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 
 FACE_RGB, TABLE_RGB, HOLE_RGB, ARM_RGB = (190, 196, 204), (191, 178, 153), (20, 20, 23), (255, 107, 10)

@@ -6,7 +6,7 @@ knows the simulator, so the same code runs on a real camera's images.
 
 from flexasm.perception.hole_detector import HoleDetector, HoleDetectorConfig, bilinear
 from flexasm.perception.outlines import hole_openings, outline_samples, section_loops
-from flexasm.perception.self_mask import RobotGeometry, RobotSilhouette, Shape
+from flexasm.perception.self_mask import RobotGeometry, RobotSilhouette, Shape, fill_convex
 
 __all__ = [
     "HoleDetector",
@@ -15,6 +15,7 @@ __all__ = [
     "RobotSilhouette",
     "Shape",
     "bilinear",
+    "fill_convex",
     "hole_openings",
     "outline_samples",
     "section_loops",

@@ -30,9 +30,9 @@ _VISIBLE_GROUPS = (0, 1, 2)  # the geom groups MuJoCo shows by default: a descri
 
 @dataclass(frozen=True)
 class Shape:
-    """A rigid visible shape: vertices (V, 3) in the frame of its body at q = 0, expressed in B (for the held
-    part: in D), the number of chain joints that move it (`joints`, 0: fixed to the base) and triangles
-    (F, 3) where it is not convex (None: convex, drawn as the hull of its vertices)."""
+    """A rigid visible shape: its vertices (V, 3) where they lie in B at q = 0 (the held part's: in D), the
+    number of chain joints that move it (`joints`, 0: fixed to the base) and its triangles (F, 3) where it is
+    not convex (None: convex, drawn as the hull of its vertices)."""
 
     vertices: np.ndarray
     joints: int
