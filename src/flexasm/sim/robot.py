@@ -222,7 +222,7 @@ class SimRobot:
         det, frame_t = None, None
         if self.camera is not None:
             before = self.camera.last_frame_t
-            det = self.camera.maybe_detect(t)
+            det = self.camera.maybe_detect(t, q)
             frame_t = self.camera.last_frame_t if self.camera.last_frame_t != before else None
         meas = Measurement(t=t, q=q, dq=dq_meas, tau_ext=tau_meas, detections=() if det is None else (det,),
                            frame_t=frame_t)
