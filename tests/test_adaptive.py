@@ -358,7 +358,7 @@ def test_touchdown_lead_leaves_a_part_whose_lowest_edge_spans_the_opening_alone(
 
 def test_insert_part_starts_the_round_peg_further_back_for_publication_5s_uncertainty():
     from flexasm.sim.scenarios import get_scenario
-    from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
+    from flexasm.skills.insert import InsertConfig, InsertPart, PathSettings, Uncertainty
 
     inst = get_scenario("round-peg-1mm").build()
     wc = inst.workcell
@@ -367,7 +367,7 @@ def test_insert_part_starts_the_round_peg_further_back_for_publication_5s_uncert
         return InsertPart(wc.held, wc.env, wc.arm.robot_model(), inst.H_BCbar, Uncertainty("uniform", (u, u, 5e-3)),
                           inst.H_CT, InsertConfig(**kw), path=inst.path)
 
-    wide, narrow, paper = skill(20e-3), skill(2e-3), skill(20e-3, touchdown_margin=None)
+    wide, narrow, paper = skill(20e-3), skill(2e-3), skill(20e-3, path=PathSettings(touchdown_margin=None))
     assert 0.02 < wide.touchdown_lead < 0.04 and narrow.touchdown_lead == 0.0 and paper.touchdown_lead == 0.0
     assert np.isclose(wide.path.H_CD[0, 0, 3], paper.path.H_CD[0, 0, 3] - wide.touchdown_lead)
     assert np.allclose(wide.path.H_CD[-1], paper.path.H_CD[-1])  # the rest of T-bar unchanged

@@ -17,7 +17,7 @@ from flexasm.sim.scenario_file import load_scenario
 from flexasm.sim.scenarios import get_scenario
 from flexasm.sim.robot import TimingMode
 from flexasm.skills.base import SkillOutcome
-from flexasm.skills.insert import InsertConfig, InsertPart, Uncertainty
+from flexasm.skills.insert import Control, Feel, Goal, InsertConfig, InsertPart, LocalStep, PathSettings, Retry, Uncertainty
 
 EXE = str(Path(sys.executable).with_name("flexasm"))
 
@@ -32,7 +32,7 @@ def test_adaptive_tilt_and_align_inserts_the_profile_into_a_displaced_fixture():
     assert run.estimate_error_mm < 1.0
     assert run.timing_mode == "lockstep"
     # The skill's own estimate of the goal distance ended the run, and it was not looking at the truth.
-    assert run.details["estimated_goal_distance_mm"] < InsertConfig().goal_tolerance * 1e3
+    assert run.details["estimated_goal_distance_mm"] < InsertConfig().goal.tolerance * 1e3
     assert len(skill.trace.cmd_t) == run.details["n_commands"] > 10
     # ... and the part was felt to be in the hole before success was reported (pushed sideways, it stayed).
     assert "pushed sideways" in run.reason and run.details["failed_checks"] == 0
@@ -43,7 +43,7 @@ def test_a_stall_at_the_goal_is_checked_by_feel_and_succeeds_when_the_part_is_in
     """The estimate's own goal criterion cannot end this run (a spread of 1 nm): the part reaches the bottom,
     stalls there, and the check by feel, not a retry, finds it in the hole. (At (1.5, -1) mm the first attempt
     jams at the entrance; it succeeds after a retry.)"""
-    cfg = InsertConfig(strategy="tilt-and-align", goal_max_spread=1e-9, retries=0, timeout_s=90.0)
+    cfg = InsertConfig(strategy="tilt-and-align", goal=Goal(max_spread=1e-9), retry=Retry(retries=0), timeout_s=90.0)
     run, _, _ = run_insertion("profile-fixture", (1.5, 1.0, 0.0), cfg, Uncertainty("uniform", (3e-3, 3e-3, 3e-3)),
                               timing=TimingMode.LOCKSTEP)
     assert run.outcome == SkillOutcome.SUCCEEDED.value, run.reason
@@ -53,13 +53,13 @@ def test_a_stall_at_the_goal_is_checked_by_feel_and_succeeds_when_the_part_is_in
 
 
 def test_the_filter_runs_at_the_configured_rate_and_the_commands_at_theirs():
-    cfg = InsertConfig(strategy="tilt-and-align", filter_rate_hz=5.0, timeout_s=3.0)
+    cfg = InsertConfig(strategy="tilt-and-align", control=Control(filter_rate_hz=5.0), timeout_s=3.0)
     run, skill, _ = run_insertion("round-peg", (2.0, 0.0, 0.0), cfg, Uncertainty("uniform", (5e-3, 5e-3, 3e-3)),
                                   timing=TimingMode.LOCKSTEP)
     assert run.outcome == SkillOutcome.TIMEOUT.value
     dt = np.diff(skill.trace.t)
     assert abs(run.details["n_filter_steps"] - 3.0 * 5.0) <= 2 and np.all(dt > 0.19)  # 33 Hz measurements
-    assert abs(run.details["n_commands"] - 3.0 * cfg.command_rate_hz) <= 2
+    assert abs(run.details["n_commands"] - 3.0 * cfg.control.command_rate_hz) <= 2
 
 
 def test_pre_run_checks_refuse_parts_that_do_not_fit_and_too_much_uncertainty():
@@ -82,10 +82,14 @@ def test_scenario_file_errors_name_the_field(tmp_path):
              r"uncertainty\.colour"),
             ("base: round-peg\nestimator: {n: 100, sigma_tua: 5}\n", r"estimator\.sigma_tua"),
             ("base: round-peg\nestimator: {n: 0}\n", "N"),
-            ("base: round-peg\nskill: {oscillation: {amplitude: [3, 3, 0, 2, 2]}}\n",
+            ("base: round-peg\nskill: {control: {oscillation: {amplitude: [3, 3, 0, 2, 2]}}}\n",
              r"oscillation\.amplitude.*6 finite numbers"),
-            ("base: round-peg\nskill: {oscillation: {amplitudes: [3, 3, 0, 2, 2, 0]}}\n",
-             r"oscillation\.amplitudes.*unknown"),
+            ("base: round-peg\nskill: {control: {oscillation: {amplitudes: [3, 3, 0, 2, 2, 0]}}}\n",
+             r"skill\.control\.oscillation\.amplitudes.*unknown"),
+            ("base: round-peg\nskill: {timeout_s: soon}\n", r"skill\.timeout_s"),
+            ("base: round-peg\nskill: {retry: {retreat_mm: -5}}\n", r"skill\.retry\.retreat_mm=-5\.0: .*> 0"),
+            ("base: round-peg\nskill: {retry: {retreat: 0.015}}\n", r"skill\.retry\.retreat.*unknown"),
+            ("base: round-peg\nestimator: {n: many}\n", r"estimator\.n"),
             ("held: {part: round_peg}\n", "both parts")):
         f.write_text(text)
         with pytest.raises(InputFileError, match=match):
@@ -105,7 +109,7 @@ def test_scenario_file_builds_what_it_says(tmp_path):
         "uncertainty: {kind: gaussian, position_mm: [2, 2, 1]}\n"
         "strategy: tilt-and-align\n"
         "estimator: {n: 200, sigma_tau: 4.0}\n"
-        "skill: {timeout_s: 30, oscillation: {amplitude: [3, 3, 0, 2, 2, 0]}}\n")
+        "skill: {timeout_s: 30, control: {oscillation: {amplitude: [3, 3, 0, 2, 2, 0]}}, retry: {retreat_mm: 20}}\n")
     sc = load_scenario(str(f))
     inst = sc.scenario.build()
     assert np.allclose(inst.H_BCbar[:3, 3], [0.62, 0.01, 0.06])
@@ -113,8 +117,9 @@ def test_scenario_file_builds_what_it_says(tmp_path):
     assert sc.uncertainty.kind == "gaussian" and np.allclose(sc.uncertainty.position, (2e-3, 2e-3, 1e-3))
     assert sc.config.strategy == "tilt-and-align" and sc.config.estimator.n == 200
     assert sc.config.estimator.sigma_tau == 4.0 and sc.config.timeout_s == 30
-    assert sc.config.oscillation.amplitude == (3.0, 3.0, 0.0, 2.0, 2.0, 0.0)
-    assert sc.config.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
+    assert sc.config.control.oscillation.amplitude == (3.0, 3.0, 0.0, 2.0, 2.0, 0.0)
+    assert sc.config.control.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
+    assert sc.config.retry.retreat == 20e-3  # mm in the file, m inside
 
 
 def test_the_experiments_run_the_shipped_presets():
@@ -130,7 +135,7 @@ def test_the_experiments_run_the_shipped_presets():
     sc = load_scenario("round-peg-locally-guided")
     cfg, unc = case.settings()
     assert case.preset == "round-peg-locally-guided" and sc.config == cfg and sc.uncertainty == unc
-    assert cfg.strategy == "locally-guided" and cfg.guide_force == 20.0 and cfg.estimator.sigma_tau == 1.0
+    assert cfg.strategy == "locally-guided" and cfg.local.guide_force == 20.0 and cfg.estimator.sigma_tau == 1.0
     assert unc == Uncertainty("uniform", (20e-3, 20e-3, 5e-3))
     inst, ref = sc.scenario.build(), get_scenario(case.scenario).build()  # Publication 5's pair, as built in
     assert np.allclose(inst.H_BCbar, ref.H_BCbar) and np.allclose(inst.H_CT, ref.H_CT)
@@ -138,7 +143,7 @@ def test_the_experiments_run_the_shipped_presets():
     assert sc.offset_mm_deg[:3] == (10.0, -10.0, 0.0)
     fast = load_preset("publication-4-fast").config  # extends publication-4: its sections merged key by key
     assert fast.estimator.start_rate == 0.5 and fast.estimator.state == "constant-velocity"
-    assert fast.camera_recoveries == 1 and fast.wait_steps == 25
+    assert fast.retry.camera_recoveries == 1 and fast.start.wait_steps == 25
 
 
 def test_a_scenario_file_extends_another(tmp_path):
@@ -233,7 +238,9 @@ def test_a_campaign_keeps_the_recordings_of_its_failed_runs_only(tmp_path):
     from flexasm.robot.recording import Recording
 
     centre = next(c for c in locally_guided_cases(which=("round",)) if c.offset_mm[:2] == (0.0, 0.0))
-    ok = replace(centre, timing="lockstep", uncertainty=("uniform", (2e-3, 2e-3, 2e-3), (0.0, 0.0, 0.0)))
+    narrow = tmp_path / "narrow.yaml"
+    narrow.write_text("extends: round-peg-locally-guided\nuncertainty: {position_mm: [2, 2, 2]}\n")
+    ok = replace(centre, timing="lockstep", preset=str(narrow))
     cut_short = replace(ok, overrides={**ok.overrides, "timeout_s": 1.0})
     rows = run_campaign([ok, cut_short], tmp_path, workers=1, record_failures=True)
     assert rows[0]["success"], rows[0]["reason"]
@@ -265,7 +272,7 @@ def test_a_stalled_insertion_is_retried_elsewhere():
     tr = skill.trace
     z = np.array([H[2, 3] for H in tr.H_BD])
     lift = max(z[k:].max() - z[k] for k in range(len(z)))
-    assert lift > 0.6 * cfg.retreat  # the part was lifted off the ridges (measured, not commanded)
+    assert lift > 0.6 * cfg.retry.retreat  # the part was lifted off the ridges (measured, not commanded)
 
 
 def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
@@ -284,7 +291,7 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
     phases = []
     runs = {}
     for k in (0, 1):
-        cfg = replace(base, estimator=est, camera_recoveries=k, timeout_s=30.0)
+        cfg = replace(base, estimator=est, retry=replace(base.retry, camera_recoveries=k), timeout_s=30.0)
         runs[k] = run_insertion("round-peg", (0.0, 25.0, 0.0), cfg, Uncertainty("uniform", (10e-3, 10e-3, 5e-3)),
                                 timing=TimingMode.LOCKSTEP, camera=replace(moving_hole_camera(), render=False),
                                 progress=lambda d, k=k: phases.append((k, d["t"], d["phase"])))
@@ -294,15 +301,15 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
     run, skill, truth = runs[1]
     assert any(k == 1 and p.startswith("going back") for k, _, p in phases)
     assert not any(p.startswith("going back") for k, _, p in phases if k == 0)
-    assert run.execution_time_s > runs[0][0].execution_time_s + cfg.retreat_s
+    assert run.execution_time_s > runs[0][0].execution_time_s + cfg.retry.retreat_s
     # The part D's pose in the simulation (the oracle): lifted during the recovery, back at the start pose at
     # the end (before the recovery the arm waits for Publication 4's 25 steps and stays there).
     z = np.array([H_BD[2, 3] for _, _, H_BD, _ in truth])
-    assert z.max() - z[0] > 0.6 * cfg.retreat
+    assert z.max() - z[0] > 0.6 * cfg.retry.retreat
     # (the path starts 144 mm away; 0.3 s at 20 mm/s to the second collapse)
     assert np.linalg.norm(truth[-1][2][:3, 3] - skill.start_pose()[:3, 3]) < 10e-3
     with pytest.raises(ConfigError, match="camera_recoveries"):
-        InsertConfig(camera_recoveries=-1)
+        Retry(camera_recoveries=-1)
 
 
 def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows():
@@ -330,8 +337,8 @@ def test_lateral_check_pushes_along_the_hole_axes_and_fails_a_part_that_follows(
     check.observe(0.3, se3.make_pose(np.eye(3), H_CD[:3, 3] + [2.8e-3, 0.0, 0.0]))  # beside it: followed the push
     check.observe(0.8, se3.make_pose(np.eye(3), H_CD[:3, 3] + [-0.5e-3, 0.0, 0.0]))
     assert not check.passed and abs(check.moved - 3.3e-3) < 1e-9
-    with pytest.raises(ConfigError, match="verify_lateral"):
-        InsertConfig(verify_lateral=-1.0)
+    with pytest.raises(ConfigError, match="lateral"):
+        Feel(lateral=-1.0)
 
 
 def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks():
@@ -363,18 +370,18 @@ def test_lateral_check_presses_at_the_measured_pose_and_fails_a_part_that_sinks(
                               tilt_limit=np.deg2rad(1.0), H_CT=H_CT, axisymmetric=axisymmetric)
         check.observe(2.7, se3.make_pose(R_end, H_CD[:3, 3] - [0.0, 0.0, 0.4e-3]))
         assert not check.sank and check.tilted == wedged and check.passed == (not wedged)
-    with pytest.raises(ConfigError, match="verify_sink"):
-        InsertConfig(verify_sink=0.0)
-    with pytest.raises(ConfigError, match="stall_check_within"):
-        InsertConfig(stall_check_within=-1e-3)
+    with pytest.raises(ConfigError, match="sink"):
+        Feel(sink=0.0)
+    with pytest.raises(ConfigError, match="stall_within"):
+        Feel(stall_within=-1e-3)
     with pytest.raises(ConfigError, match="filter_rate_hz"):
-        InsertConfig(filter_rate_hz=0.0)
+        Control(filter_rate_hz=0.0)
     with pytest.raises(ConfigError, match="free_force"):
-        InsertConfig(free_force=float("nan"))
+        PathSettings(free_force=float("nan"))
     with pytest.raises(ConfigError, match="guide_force"):
-        InsertConfig(guide_force=-1.0)
+        LocalStep(guide_force=-1.0)
     with pytest.raises(ConfigError, match="max_linear_velocity"):
-        InsertConfig(max_linear_velocity=0.0)
+        Control(max_linear_velocity=0.0)
 
 
 def _kernel_signatures() -> dict:

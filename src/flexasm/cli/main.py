@@ -609,6 +609,14 @@ def demo(out: Path = typer.Option(Path("out/demo"), help="report folder")):
 
 
 @app.command()
+def schema() -> None:
+    """Print the JSON Schema of scenario files (and presets): every field, its type, unit and default."""
+    from flexasm.sim.scenario_file import InsertScenarioSpec
+
+    typer.echo(json.dumps(InsertScenarioSpec.model_json_schema(), indent=2))
+
+
+@app.command()
 def version() -> None:
     """Print the version."""
     from flexasm import __version__

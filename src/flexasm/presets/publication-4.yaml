@@ -18,8 +18,10 @@ estimator:
   contact_application: pressure         # "Where the contact force acts"
   sigma_tau: 1.0                        # Nm, "Torque noise of 1 Nm"
 skill:
-  wait_steps: 25                        # Pub. 4: the peg starts moving at step 25
-  start_offset: [-0.12, 0.0, 0.08]      # m, away from the hole, so that the camera sees it first
   timeout_s: 90.0
-  retries: 0                            # lifting the peg out of a carried hole meets the force limit
-  camera_recoveries: 1                  # "Camera recoveries"
+  start:
+    wait_steps: 25                      # Pub. 4: the peg starts moving at step 25
+    offset_mm: [-120, 0, 80]            # away from the hole, so that the camera sees it first
+  retry:
+    retries: 0                          # lifting the peg out of a carried hole meets the force limit
+    camera_recoveries: 1                # "Camera recoveries"

@@ -14,9 +14,12 @@ estimator:
   sigma_f: 20.0                         # N, "Force magnitude fitted around k_C d"
   support_margin: 0.005                 # m, "Prior support and support_margin"
 skill:
-  oscillation:                          # "Oscillation of the round peg": the support's hull shows where the hole is
-    amplitude: [3.0, 3.0, 0.0, 2.0, 2.0, 0.0]   # N, Nm
-    frequency: [1.5, 2.0, 0.0, 3.0, 2.8, 0.0]   # Hz
-  verify_s: 0.3                         # s, each push of the check by feel ("Check by feel: lateral pushes")
-  guide_force: 20.0                     # N, "Guide force"
-  filter_rate_hz: 10.0                  # Hz, "Filter rate"
+  control:
+    oscillation:                        # "Oscillation of the round peg": the support's hull shows where the hole is
+      amplitude: [3.0, 3.0, 0.0, 2.0, 2.0, 0.0]   # N, Nm
+      frequency: [1.5, 2.0, 0.0, 3.0, 2.8, 0.0]   # Hz
+    filter_rate_hz: 10.0                # Hz, "Filter rate"
+  local:
+    guide_force: 20.0                   # N, "Guide force"
+  feel:
+    dwell_s: 0.3                        # s, each push of the check by feel ("Check by feel: lateral pushes")

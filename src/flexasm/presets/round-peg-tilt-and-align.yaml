@@ -7,5 +7,7 @@ strategy: tilt-and-align
 estimator:
   support_margin: 0.005                 # m, "Prior support and support_margin"
 skill:
-  filter_rate_hz: 6.67                  # Hz, every 0.15 s as Publication 3 ("Filter rate")
-  walk_blocked: true                    # "Walking a blocked path"
+  control:
+    filter_rate_hz: 6.67                # Hz, every 0.15 s as Publication 3 ("Filter rate")
+  path:
+    walk_blocked: true                  # "Walking a blocked path"

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from flexasm.errors import ConfigError, FlexasmError, InputFileError
 from flexasm.estimation.offline import EstimatorConfig
 from flexasm.geometry import parts, se3
+from flexasm.settings import describe, file_model, overlay
 from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
 from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from flexasm.skills.insert import PUB5_ESTIMATOR, InsertConfig, Uncertainty
@@ -98,8 +99,8 @@ class InsertScenarioSpec(_Strict):
     true_offset: PoseSpec = PoseSpec()  # simulation only: H_CbarC of the real hole
     uncertainty: UncertaintySpec | None = None
     strategy: Literal["tilt-and-align", "locally-guided", "combined"] = "tilt-and-align"
-    estimator: dict[str, Any] = Field(default_factory=dict)  # EstimatorConfig fields (SI units)
-    skill: dict[str, Any] = Field(default_factory=dict)  # InsertConfig fields (SI units)
+    estimator: file_model(EstimatorConfig) | None = None  # over Publication 5's estimator (PUB5_ESTIMATOR)
+    skill: file_model(InsertConfig) | None = None  # the skill's settings in groups (InsertConfig)
 
 
 @dataclass(frozen=True)
@@ -112,13 +113,6 @@ class LoadedScenario:
     uncertainty: Uncertainty
     config: InsertConfig
 
-
-def _overrides(cls, values: dict, field_name: str):
-    known = {f.name for f in fields(cls)}
-    for k in values:
-        if k not in known:
-            raise ConfigError(f"{field_name}.{k}", values[k], f"unknown setting (known: {', '.join(sorted(known))})")
-    return values
 
 
 def _merged(parent: dict, child: dict) -> dict:
@@ -173,9 +167,8 @@ def load_scenario(name_or_file: str, strategy: str | None = None) -> LoadedScena
     try:
         spec = InsertScenarioSpec.model_validate(raw)
     except ValidationError as e:
-        first = e.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        raise InputFileError(path, f"field {loc}: {first['msg']} (got {first.get('input')!r})") from None
+        loc, value, problem = describe(e, InsertScenarioSpec)
+        raise InputFileError(path, f"field {loc}: {problem} (got {value!r})") from None
     try:
         return _from_spec(spec, path.parent, strategy)
     except FlexasmError as e:
@@ -202,9 +195,10 @@ def _from_spec(spec: InsertScenarioSpec, base_dir: Path, strategy: str | None) -
                   push_depth=base.push_depth if base else 0.002, untwist=base.untwist if base else None,
                   H_BCbar=spec.nominal_pose.H() if spec.nominal_pose else None,
                   H_AD=spec.grasp_H_AD.H() if spec.grasp_H_AD else None)
-    est = replace(PUB5_ESTIMATOR, **_overrides(EstimatorConfig, spec.estimator, "estimator"))
-    skill = _overrides(InsertConfig, spec.skill, "skill")
-    cfg = InsertConfig(**{"strategy": strategy or spec.strategy, "estimator": est, **skill})
+    est = overlay(PUB5_ESTIMATOR, spec.estimator, "estimator") if spec.estimator else PUB5_ESTIMATOR
+    cfg = InsertConfig(strategy=strategy or spec.strategy, estimator=est)
+    if spec.skill is not None:
+        cfg = overlay(cfg, spec.skill, "skill")
     if spec.uncertainty is not None:
         unc = spec.uncertainty.build()
     else:

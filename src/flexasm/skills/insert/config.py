@@ -11,6 +11,11 @@ from flexasm.errors import (ConfigError, check_fraction, check_in, check_integer
                             check_optional_nonnegative, check_optional_positive, check_positive)
 from flexasm.estimation.offline import EstimatorConfig
 from flexasm.robot.interface import Oscillation
+from typing import Annotated
+
+from flexasm.settings import MM_PER_DEG, Angle, Length, Lengths, Speed
+
+MPerRad = Annotated[float, MM_PER_DEG]  # m/rad
 
 Strategy = Literal["tilt-and-align", "locally-guided", "combined"]
 STRATEGIES: tuple[str, ...] = ("tilt-and-align", "locally-guided", "combined")
@@ -72,35 +77,36 @@ PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, 
 
 
 @dataclass(frozen=True)
-class InsertConfig:
-    strategy: Strategy = "tilt-and-align"
-    estimator: EstimatorConfig = PUB5_ESTIMATOR
+class Control:
+    """The impedance commands and the filter's rate."""
+
     command_rate_hz: float = 5.0  # Publications 4 and 5
     # Filter steps per second; None: one per measurement (33 Hz here). Publication 3 filters every 0.15 s.
     filter_rate_hz: float | None = None
-    stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # Pub. 4 Table 1
+    stiffness: tuple[float, ...] = (5000.0, 5000.0, 3000.0, 300.0, 300.0, 50.0)  # N/m, Nm/rad; Pub. 4 Table 1
     oscillation: Oscillation = field(default_factory=Oscillation)  # Pub. 4 Table 1 (Pub. 5: round peg)
-    # m/s: the controller moves the set-point towards each command at no more than this (Pub. 4 Table 1
+    # The controller moves the set-point towards each command at no more than this (Pub. 4 Table 1
     # "cartesian velocity 20 mm/s"; Publication 5 gives none).
-    max_linear_velocity: float = 0.02
-    d_T_max: float = 5e-3  # m, Pub. 4 Table 1
-    d_R_max: float = np.deg2rad(5.0)  # rad, Pub. 4 Table 1
-    # Alg. 7: Publication 5 gives no values for r_m and f. r_m bounds the step of one command (5 mm at 5 Hz
-    # is 25 mm/s, about the arm's 20 mm/s); f = 0.05 m/rad weighs 1 deg like 0.9 mm.
-    r_m: float = 5e-3
-    f: float = 0.05
-    # N, locally guided: until the measured contact force first exceeds this in an attempt, the part moves
-    # straight towards the estimated goal, at most r_m per command (Publication 5: "the peg moves down ...
-    # before contacting"); above the force that the joint-torque noise alone explains (docs/decisions.md,
-    # "Approach force"). None: Alg. 7 from the start.
-    approach_force: float | None = 12.0
-    # N, locally guided: the local step's set-point leads the part towards the estimated goal by this force
-    # over the smallest translational stiffness, so that a part on a face presses on it
-    # (`LocallyGuidedGenerator.lead`; docs/decisions.md, "Guide force"). 0: eq. 9 as printed.
-    guide_force: float = 10.0
-    # N: below this measured contact force the arm is in free space and the path executor takes every point
-    # it has reached at once (`AdaptivePathExecutor.take_reached`); in contact one point per command, as in
-    # Alg. 6. None: one point per command everywhere.
+    max_linear_velocity: Speed = 0.02
+
+    def __post_init__(self):
+        if isinstance(self.oscillation, dict):
+            object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
+        if not isinstance(self.oscillation, Oscillation):
+            raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
+        check_positive(self, "command_rate_hz", "max_linear_velocity")
+        check_optional_positive(self, "filter_rate_hz", quantity="rate", unit="Hz")
+
+
+@dataclass(frozen=True)
+class PathSettings:
+    """The adaptive path executor (Alg. 6) along Publication 4's T-bar."""
+
+    d_T_max: Length = 5e-3  # Pub. 4 Table 1
+    d_R_max: Angle = np.deg2rad(5.0)  # Pub. 4 Table 1
+    # N: below this measured contact force the arm is in free space and the executor takes every point it has
+    # reached at once (`AdaptivePathExecutor.take_reached`); in contact one point per command, as in Alg. 6.
+    # None: one point per command everywhere.
     free_force: float | None = 5.0
     # After a stall, walk the following points that are no farther one per command while the part stays
     # stuck (`AdaptivePathExecutor.walk_blocked`; docs/decisions.md, "Walking a blocked path").
@@ -108,86 +114,165 @@ class InsertConfig:
     # On the path's last straight run (the push along the hole axis) reached points are taken at once in
     # contact too (`AdaptivePathExecutor.take_reached_final`). False: one point per command there in contact.
     take_reached_final: bool = True
-    # m: the path's first point is moved back along its first segment until the held part's lowest point
-    # meets the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`;
+    # The path's first point is moved back along its first segment until the held part's lowest point meets
+    # the entrance this far inside the opening for every hole position of the prior (`motion.touchdown`;
     # T-bar was written for the +-5 mm left after vision; docs/decisions.md, "Touchdown lead"). Parts whose
     # lowest edge spans the opening keep the path. None: the path as given.
-    touchdown_margin: float | None = 5e-3
-    goal_tolerance: float = 1.0e-3  # m, estimated distance of D to the estimated goal that ends the skill
+    touchdown_margin: Length | None = 5e-3
+    overshoot: Length = 10e-3  # T-bar's last point below the bottom (Pub. 4), so the arm presses
+
+    def __post_init__(self):
+        check_positive(self, "d_T_max", "d_R_max", "overshoot")
+        check_optional_positive(self, "free_force", quantity="force", unit="N")
+        check_optional_nonnegative(self, "touchdown_margin", quantity="length", unit="m")
+
+
+@dataclass(frozen=True)
+class LocalStep:
+    """The locally guided step (Alg. 7, Publication 5, which gives no values for r_m and f)."""
+
+    r_m: Length = 5e-3  # bounds the step of one command (5 mm at 5 Hz is 25 mm/s, about the arm's 20 mm/s)
+    f: MPerRad = 0.05  # m/rad: weighs 1 deg like 0.9 mm
+    # N: until the measured contact force first exceeds this in an attempt, the part moves straight towards
+    # the estimated goal, at most r_m per command (Publication 5: "the peg moves down ... before
+    # contacting"); above the force the joint-torque noise alone explains (docs/decisions.md, "Approach
+    # force"). None: Alg. 7 from the start.
+    approach_force: float | None = 12.0
+    # N: the step's set-point leads the part towards the estimated goal by this force over the smallest
+    # translational stiffness, so that a part on a face presses on it (`LocallyGuidedGenerator.lead`;
+    # docs/decisions.md, "Guide force"). 0: eq. 9 as printed.
+    guide_force: float = 10.0
+
+    def __post_init__(self):
+        check_positive(self, "r_m", "f")
+        check_optional_positive(self, "approach_force", quantity="force", unit="N")
+        check_nonnegative(self, "guide_force", quantity="force", unit="N")
+
+
+@dataclass(frozen=True)
+class Goal:
+    """When the estimate says the goal is reached, and when a run has stopped making progress."""
+
+    tolerance: Length = 1.0e-3  # estimated distance of D to the estimated goal that ends the skill
     # ... and the estimated rotation error, and the estimate's largest position spread (1 sigma), so that a
     # confident-looking mean of a spread-out cloud does not end the skill.
-    goal_rotation_tolerance: float = np.deg2rad(1.0)  # rad
-    goal_max_spread: float = 1.0e-3  # m
+    rotation_tolerance: Angle = np.deg2rad(1.0)
+    max_spread: Length = 1.0e-3
     # s without the estimated way to go (D's distance to the path point it approaches plus the path's length
-    # from there, `AdaptivePathExecutor.remaining`) shrinking by progress_m.
+    # from there, `AdaptivePathExecutor.remaining`) shrinking by `progress`.
     no_progress_s: float = 20.0
-    progress_m: float = 1.0e-3
+    progress: Length = 1.0e-3
     collapse_steps: int = 10  # consecutive updates no particle could explain
-    # With a camera: an estimator collapse sends the part back to where the camera sees the hole (lifted
-    # `retreat` up and to the start's height, then to the start pose at the nominal hole, `start_offset`) and
-    # starts over from the ray of the next detection, at most camera_recoveries times; 0: a collapse ends the
-    # run. Not a retry: the collapsed cloud says nothing about where the hole is (docs/decisions.md,
-    # "Camera recoveries").
-    camera_recoveries: int = 0
-    # Retries (not in the papers; docs/decisions.md, "Retries and exclusions"): after retry_after_s
-    # without progress the hole positions within retry_exclusion (across the hole axis) of the failed estimate
-    # are excluded (`ExcludedRegions`; a static part only), the part is lifted `retreat` along the estimated
-    # hole axis (with a camera: back to the start pose, out of the camera's line of sight) for at least
-    # retreat_s, the particles are spread again (a share retry_keep kept, the rest from the prior; with a
-    # camera: on the ray of its next detection) and the path starts over; at most `retries` times, then
-    # no_progress_s decides. 0 retries: the papers' skill.
+
+    def __post_init__(self):
+        check_positive(self, "tolerance", "rotation_tolerance", "max_spread", "no_progress_s", "progress")
+        check_integer(self, "collapse_steps", minimum=1)
+
+
+@dataclass(frozen=True)
+class Retry:
+    """Retries and camera recoveries (not in the papers; docs/decisions.md, "Retries and exclusions").
+
+    After `after_s` without progress the hole positions within `exclusion` (across the hole axis) of the
+    failed estimate are excluded (`ExcludedRegions`; a static part only), the part is lifted `retreat` along
+    the estimated hole axis (with a camera: back to the start pose, out of the camera's line of sight) for at
+    least `retreat_s`, the particles are spread again (a share `keep` kept, the rest from the prior; with a
+    camera: on the ray of its next detection) and the path starts over; at most `retries` times, then
+    `Goal.no_progress_s` decides. 0 retries: the papers' skill.
+    """
+
     retries: int = 3
-    retry_after_s: float = 12.0
-    retry_exclusion: float = 1.0e-3  # m, about twice the parts' clearances (0.5 mm)
-    retreat: float = 15e-3  # m
+    after_s: float = 12.0
+    exclusion: Length = 1.0e-3  # about twice the parts' clearances (0.5 mm)
+    retreat: Length = 15e-3
     retreat_s: float = 2.0
-    retry_keep: float = 0.25
-    # The check by feel before success (docs/decisions.md, "Check by feel: lateral pushes"): at the measured depth the
-    # set-point is moved verify_lateral along the estimated hole's +x, -x, +y, -y axes, then back, then pressed
-    # again, verify_s each. A part in a hole moves within its clearance, one beside it follows; a range of
-    # motion of verify_lateral or more fails the check, which counts as a stall (retry). Pushes go both ways
-    # because a one-way push from one side of the clearance to the other is the whole clearance. None: no
-    # check (the papers).
-    verify_lateral: float | None = 2e-3  # m
-    verify_s: float = 0.5
-    # ... and that it is at the bottom: the last press holds the measured orientation and lateral position
-    # (no side load, no tilting moment), `overshoot` below it; a part that sinks more than verify_sink was not
-    # at the bottom (friction in the walls can hold it where the estimate puts the floor), nor may it end the
-    # press tilted by goal_rotation_tolerance or more (wedged). Then the particles are spread again and the
-    # insertion goes on.
-    verify_sink: float = 1.0e-3  # m
-    # A stall at the last path point (retry_after_s without progress) within this estimated distance of the
-    # goal is checked by feel too before it counts as a failure: the part may be at the bottom with the
-    # estimate beside it. Only near the goal: a chamfered peg resting on the rim passes the check as well.
-    stall_check_within: float = 5e-3  # m
-    timeout_s: float = 120.0
-    overshoot: float = 10e-3  # m, T-bar's last point below the bottom (Pub. 4), so the arm presses
-    # Where the arm starts, relative to the first path point, in C (m). A camera needs the part away from the
-    # hole at the start (Pub. 4: the peg starts moving at step 25 and only then occludes the hole).
-    start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    keep: float = 0.25
+    # With a camera: an estimator collapse sends the part back to where the camera sees the hole (lifted
+    # `retreat` up and to the start's height, then to the start pose at the nominal hole) and starts over from
+    # the ray of the next detection, at most this many times; 0: a collapse ends the run. Not a retry: the
+    # collapsed cloud says nothing about where the hole is (docs/decisions.md, "Camera recoveries").
+    camera_recoveries: int = 0
+
+    def __post_init__(self):
+        check_integer(self, "retries", "camera_recoveries")
+        check_positive(self, "after_s", "exclusion", "retreat", "retreat_s")
+        check_fraction(self, "keep")
+
+
+@dataclass(frozen=True)
+class Feel:
+    """The check by feel before success (docs/decisions.md, "Check by feel: lateral pushes").
+
+    At the measured depth the set-point is moved `lateral` along the estimated hole's +x, -x, +y, -y axes,
+    then back, then pressed again, `dwell_s` each. A part in a hole moves within its clearance, one beside it
+    follows; a range of motion of `lateral` or more fails the check, which counts as a stall (retry). Pushes
+    go both ways because a one-way push from one side of the clearance to the other is the whole clearance.
+    The last press holds the measured orientation and lateral position (no side load, no tilting moment),
+    `PathSettings.overshoot` below it; a part that sinks more than `sink` was not at the bottom, nor may it
+    end the press tilted by the goal's rotation tolerance or more (wedged); then the particles are spread
+    again and the insertion goes on. None: no check (the papers).
+    """
+
+    lateral: Length | None = 2e-3
+    dwell_s: float = 0.5
+    sink: Length = 1.0e-3
+    # A stall at the last path point within this estimated distance of the goal is checked by feel too before
+    # it counts as a failure: the part may be at the bottom with the estimate beside it. Only near the goal: a
+    # chamfered peg resting on the rim passes the check as well.
+    stall_within: Length = 5e-3
+
+    def __post_init__(self):
+        check_optional_positive(self, "lateral", quantity="length", unit="m")
+        check_positive(self, "dwell_s", "sink", "stall_within")
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where and how the skill starts."""
+
+    # Where the arm starts, relative to the first path point, in C. A camera needs the part away from the hole
+    # at the start (Pub. 4: the peg starts moving at step 25 and only then occludes the hole).
+    offset: Lengths = (0.0, 0.0, 0.0)
     wait_steps: int = 0  # filter steps before the first command (Pub. 4: the peg starts moving at step 25)
-    init_from_camera: bool = True  # with a camera: particles along the ray of the first detection (Pub. 4 Sec. 6.2)
-    hist_range: float = 25e-3  # m, +- range of the sample-evolution histograms
+    from_camera: bool = True  # with a camera: particles along the ray of the first detection (Pub. 4 Sec. 6.2)
+
+    def __post_init__(self):
+        if len(self.offset) != 3 or not np.all(np.isfinite(self.offset)):
+            raise ConfigError("offset", self.offset, "needs 3 finite values (x, y, z in m)")
+        object.__setattr__(self, "offset", tuple(float(v) for v in self.offset))
+        check_integer(self, "wait_steps")
+
+
+@dataclass(frozen=True)
+class TraceSettings:
+    """What the trace keeps for the report's figures."""
+
+    hist_range: Length = 25e-3  # +- range of the sample-evolution histograms
     hist_bins: int = 100
 
     def __post_init__(self):
-        if isinstance(self.oscillation, dict):  # a scenario file's skill section
-            known = {"amplitude", "frequency"}
-            for k in self.oscillation:
-                if k not in known:
-                    raise ConfigError(f"oscillation.{k}", self.oscillation[k], "unknown (known: amplitude, frequency)")
-            object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
-        if not isinstance(self.oscillation, Oscillation):
-            raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
+        check_positive(self, "hist_range")
+        check_integer(self, "hist_bins", minimum=1)
+
+
+@dataclass(frozen=True)
+class InsertConfig:
+    """The insertion skill's settings, in groups."""
+
+    NOT_IN_FILES = ("estimator",)  # a scenario file has its own `estimator:` section
+
+    strategy: Strategy = "tilt-and-align"
+    estimator: EstimatorConfig = PUB5_ESTIMATOR
+    timeout_s: float = 120.0
+    control: Control = Control()
+    path: PathSettings = PathSettings()
+    local: LocalStep = LocalStep()
+    goal: Goal = Goal()
+    retry: Retry = Retry()
+    feel: Feel = Feel()
+    start: Start = Start()
+    trace: TraceSettings = TraceSettings()
+
+    def __post_init__(self):
         check_in(self, "strategy", STRATEGIES, f"must be one of {', '.join(STRATEGIES)}")
-        check_positive(self, "command_rate_hz", "max_linear_velocity", "goal_tolerance", "no_progress_s", "timeout_s",
-                       "progress_m", "goal_rotation_tolerance", "goal_max_spread", "retry_after_s", "retreat",
-                       "retreat_s", "retry_exclusion", "verify_s", "verify_sink", "stall_check_within")
-        check_nonnegative(self, "guide_force", quantity="force", unit="N")
-        check_optional_positive(self, "approach_force", "free_force", quantity="force", unit="N")
-        check_optional_nonnegative(self, "touchdown_margin", quantity="length", unit="m")
-        check_optional_positive(self, "filter_rate_hz", quantity="rate", unit="Hz")
-        check_optional_positive(self, "verify_lateral", quantity="length", unit="m")
-        check_integer(self, "retries", "camera_recoveries")
-        check_fraction(self, "retry_keep")
-        check_integer(self, "collapse_steps", minimum=1)
+        check_positive(self, "timeout_s")

@@ -30,7 +30,7 @@ def robot_stopped(s: RunState):
 
 
 def succeeded(s: RunState):
-    if s.check_passed or (s.at_goal and s.cfg.verify_lateral is None):
+    if s.check_passed or (s.at_goal and s.cfg.feel.lateral is None):
         return Ending(SkillOutcome.SUCCEEDED, s.goal_reason)
 
 
@@ -38,9 +38,9 @@ def _stall_near_goal(s: RunState) -> bool:
     """A stall at the last path point near the estimated goal: the part may be at the bottom with the
     estimate beside it, so it is checked by feel before it counts as a failure."""
     cfg = s.cfg
-    return (cfg.verify_lateral is not None and s.mode is not SkillMode.OBSERVE and isinstance(s.phase, Follow)
+    return (cfg.feel.lateral is not None and s.mode is not SkillMode.OBSERVE and isinstance(s.phase, Follow)
             and s.exe.at_last_point and not s.stall_checked and not s.check_failed
-            and s.dist < cfg.stall_check_within and s.stalled_for() > cfg.retry_after_s)
+            and s.dist < cfg.feel.stall_within and s.stalled_for() > cfg.retry.after_s)
 
 
 def check_by_feel(s: RunState):
@@ -59,7 +59,7 @@ def _recovering(s: RunState) -> bool:
 
 def collapsed(s: RunState):
     """No particle explains the measurements: with a camera, back to its view (a recovery); else the end."""
-    if s.rejected < s.cfg.collapse_steps or _recovering(s):
+    if s.rejected < s.cfg.goal.collapse_steps or _recovering(s):
         return None
     if s.recoveries_left > 0 and s.mode is not SkillMode.OBSERVE:
         s.recoveries_left -= 1
@@ -68,7 +68,7 @@ def collapsed(s: RunState):
         # the part may have followed the cloud down beside the hole's part.
         start = s.start_pose_at(s.skill.H_BCbar)
         lift = s.H_BD.copy()
-        lift[2, 3] = max(s.H_BD[2, 3] + s.cfg.retreat, start[2, 3])
+        lift[2, 3] = max(s.H_BD[2, 3] + s.cfg.retry.retreat, start[2, 3])
         s.phase = Retreat(s, [lift, start], recovery=True)
         return GO_ON
     return Ending(SkillOutcome.ESTIMATOR_COLLAPSED, f"{s.rejected} measurements in a row no particle explains")
@@ -95,15 +95,15 @@ def retry(s: RunState):
     """A stall, or a failed check, is evidence against the estimate: exclude it, lift, spread, start over."""
     cfg = s.cfg
     if not (s.retries_left > 0 and not isinstance(s.phase, Retreat) and s.mode is not SkillMode.OBSERVE
-            and (s.check_failed or s.stalled_for() > cfg.retry_after_s)):
+            and (s.check_failed or s.stalled_for() > cfg.retry.after_s)):
         return None
     s.retries_left -= 1
     s.counts.retries += 1
     est = s.est
     if est.exclusions is not None:
-        est.exclusions.add(est.evaluator.state.position(est.point()[None])[0, :2], cfg.retry_exclusion)
+        est.exclusions.add(est.evaluator.state.position(est.point()[None])[0, :2], cfg.retry.exclusion)
     lift = s.H_BD.copy()
-    lift[:3, 3] += cfg.retreat * s.H_BC_hat[:3, 2]  # up the estimated hole axis
+    lift[:3, 3] += cfg.retry.retreat * s.H_BC_hat[:3, 2]  # up the estimated hole axis
     targets = [lift]
     if s.use_camera:  # then back to the start, where the arm does not hide the hole from the camera
         targets.append(s.start_pose_at(s.H_BC_hat))
@@ -113,9 +113,9 @@ def retry(s: RunState):
 
 def no_progress(s: RunState):
     cfg = s.cfg
-    if s.stalled_for() > cfg.no_progress_s and s.mode is not SkillMode.OBSERVE and not isinstance(s.phase, Retreat):
+    if s.stalled_for() > cfg.goal.no_progress_s and s.mode is not SkillMode.OBSERVE and not isinstance(s.phase, Retreat):
         return Ending(SkillOutcome.NO_PROGRESS, f"estimated way to go stuck at {1e3 * s.togo:.1f} mm (goal distance "
-                                                f"{1e3 * s.dist:.1f} mm) for {cfg.no_progress_s:.0f} s")
+                                                f"{1e3 * s.dist:.1f} mm) for {cfg.goal.no_progress_s:.0f} s")
 
 
 ENDINGS: tuple[Rule, ...] = (robot_stopped, succeeded, check_by_feel, collapsed, timed_out, checking, failed_check,

@@ -42,14 +42,14 @@ class Follow(Phase):
     def __init__(self, s: RunState):
         s.exe = s.new_executor()
         cfg = s.cfg
-        self.approaching = cfg.strategy == "locally-guided" and cfg.approach_force is not None
+        self.approaching = cfg.strategy == "locally-guided" and cfg.local.approach_force is not None
 
     @property
     def label(self) -> str:
         return "path point"
 
     def end_approach(self, s: RunState) -> None:
-        if self.approaching and s.contact_force() > s.cfg.approach_force:
+        if self.approaching and s.contact_force() > s.cfg.local.approach_force:
             self.approaching = False
 
     def advance(self, s: RunState) -> Phase:
@@ -62,7 +62,7 @@ class Follow(Phase):
 
     def target(self, s: RunState) -> np.ndarray:
         cfg = s.cfg
-        free = cfg.free_force is not None and s.contact_force() < cfg.free_force
+        free = cfg.path.free_force is not None and s.contact_force() < cfg.path.free_force
         H_BC_i = s.est.H_BC_particles() if s.local is not None else None
         return s.exe.next_target(s.H_BC_hat, s.H_BD, H_BC_i, s.m.t, approach=self.approaching, free=free)
 
@@ -75,7 +75,7 @@ class Retreat(Phase):
 
     def __init__(self, s: RunState, targets: list[np.ndarray], recovery: bool = False):
         self.targets = targets
-        self.until = s.m.t + s.cfg.retreat_s
+        self.until = s.m.t + s.cfg.retry.retreat_s
         self.recovery = recovery
         s.next_cmd = s.m.t
 
@@ -86,8 +86,8 @@ class Retreat(Phase):
     def advance(self, s: RunState) -> Phase:
         cfg = s.cfg
         if s.m.t >= self.until:
-            reached = np.linalg.norm(s.fk(s.m.q)[:3, 3] - self.targets[0][:3, 3]) < cfg.d_T_max
-            if reached or s.m.t >= self.until + 4 * cfg.retreat_s:
+            reached = np.linalg.norm(s.fk(s.m.q)[:3, 3] - self.targets[0][:3, 3]) < cfg.path.d_T_max
+            if reached or s.m.t >= self.until + 4 * cfg.retry.retreat_s:
                 self.targets.pop(0)
                 self.until = s.m.t
         if self.targets:
@@ -110,8 +110,8 @@ class Check(Phase):
         cfg = s.cfg
         H_CB_hat = se3.inv(s.H_BC_hat)
         H_press = s.trace.cmd_H_BD[-1] if s.trace.cmd_H_BD else s.H_BD
-        self.feel = FeelCheck(s.m.t, H_CB_hat @ s.H_BD, H_CB_hat @ H_press, cfg.verify_lateral, cfg.verify_s,
-                              s.H_BC_hat, cfg.verify_sink, cfg.overshoot, tilt_limit=cfg.goal_rotation_tolerance,
+        self.feel = FeelCheck(s.m.t, H_CB_hat @ s.H_BD, H_CB_hat @ H_press, cfg.feel.lateral, cfg.feel.dwell_s,
+                              s.H_BC_hat, cfg.feel.sink, cfg.path.overshoot, tilt_limit=cfg.goal.rotation_tolerance,
                               H_CT=s.skill.H_CT, axisymmetric=s.skill.axisymmetric)
         self.follow = follow
         s.next_cmd = s.m.t
@@ -137,7 +137,7 @@ class Check(Phase):
         if feel.sank or feel.tilted:  # in the hole but not at the bottom, or wedged: go on
             s.counts.jams_found += 1
             s.counts.wedged_found += int(feel.tilted and not feel.sank)
-            s.est.respread(s.cfg.retry_keep, s.rng)
+            s.est.respread(s.cfg.retry.keep, s.rng)
             s.reset_progress()
         elif feel.passed:
             s.check_passed = (f"moved {1e3 * feel.moved:.2f} mm when pushed sideways at the estimated goal, "

@@ -60,11 +60,11 @@ class InsertPart(Skill):
         if config.strategy == "locally-guided":
             path = ObjectCentricPath(self.H_CT[None])
         elif path is None:
-            path = tilt_and_align_path(-float(self.H_CT[2, 3]), overshoot=config.overshoot, twist=False)
+            path = tilt_and_align_path(-float(self.H_CT[2, 3]), overshoot=config.path.overshoot, twist=False)
         self.contact = contact if contact is not None else build_contact_model(held, env, self.estimator_config)
         self.touchdown_lead = 0.0
-        if config.touchdown_margin is not None and len(path) > 1:
-            path = self._led(path, config.touchdown_margin)
+        if config.path.touchdown_margin is not None and len(path) > 1:
+            path = self._led(path, config.path.touchdown_margin)
         self.path = path.interpolated() if len(path) > 1 else path
         self.seed = seed
         self.trace = InsertTrace()
@@ -143,7 +143,7 @@ class InsertPart(Skill):
             # Publication 5 starts above the assumed hole; above the uncertainty along its axis.
             above = se3.make_pose(np.eye(3), np.array([0.0, 0.0, 2 * self.uncertainty.position[2] + 5e-3]))
             return self.H_BCbar @ above @ se3.make_pose(self.H_CT[:3, :3], np.zeros(3))
-        return self.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(self.config.start_offset)) @ self.path.H_CD[0]
+        return self.H_BCbar @ se3.make_pose(np.eye(3), np.asarray(self.config.start.offset)) @ self.path.H_CD[0]
 
     def _start(self, robot: RobotInterface, mode: SkillMode) -> RunState:
         cfg = self.config
@@ -152,7 +152,7 @@ class InsertPart(Skill):
                                camera=self.camera)
         self.trace = InsertTrace()
         d = est.evaluator.state.dim
-        self.trace.hist_edges = np.stack([np.linspace(-cfg.hist_range, cfg.hist_range, cfg.hist_bins + 1)
+        self.trace.hist_edges = np.stack([np.linspace(-cfg.trace.hist_range, cfg.trace.hist_range, cfg.trace.hist_bins + 1)
                                           for _ in range(d)])
         self._warm_up(robot.H_AD, self._warm_up_measurement())
         m = robot.measure()

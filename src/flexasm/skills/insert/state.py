@@ -40,13 +40,13 @@ class RunState:
         cfg = self.cfg = skill.config
         self.skill, self.robot, self.mode, self.est, self.rng, self.m = skill, robot, mode, est, rng, m
         self.H_AD = robot.H_AD
-        lead = cfg.guide_force / min(cfg.stiffness[:3]) if cfg.strategy == "locally-guided" else 0.0
-        self.local = LocallyGuidedGenerator(cfg.r_m, cfg.f, lead) if cfg.strategy != "tilt-and-align" else None
+        lead = cfg.local.guide_force / min(cfg.control.stiffness[:3]) if cfg.strategy == "locally-guided" else 0.0
+        self.local = LocallyGuidedGenerator(cfg.local.r_m, cfg.local.f, lead) if cfg.strategy != "tilt-and-align" else None
         self.trace = skill.trace
         self.counts = Counts()
-        self.use_camera = skill.camera is not None and cfg.init_from_camera
-        self.retries_left = cfg.retries
-        self.recoveries_left = cfg.camera_recoveries if self.use_camera else 0
+        self.use_camera = skill.camera is not None and cfg.start.from_camera
+        self.retries_left = cfg.retry.retries
+        self.recoveries_left = cfg.retry.camera_recoveries if self.use_camera else 0
         self.t0 = self.next_cmd = self.next_filter = m.t
         self.steps = self.rejected = 0
         self.spread = np.inf
@@ -68,13 +68,13 @@ class RunState:
 
     def new_executor(self) -> AdaptivePathExecutor:
         cfg = self.cfg
-        return AdaptivePathExecutor(self.skill.path, cfg.d_T_max, cfg.d_R_max, self.local,
+        return AdaptivePathExecutor(self.skill.path, cfg.path.d_T_max, cfg.path.d_R_max, self.local,
                                     stall_relative=self.est.config.state == "constant-velocity",
-                                    walk_blocked=cfg.walk_blocked, take_reached_final=cfg.take_reached_final)
+                                    walk_blocked=cfg.path.walk_blocked, take_reached_final=cfg.path.take_reached_final)
 
     def filter_step(self) -> None:
         """One filter update when one is due (every measurement, or at `filter_rate_hz`)."""
-        rate = self.cfg.filter_rate_hz
+        rate = self.cfg.control.filter_rate_hz
         self.diag = None
         if rate is None or self.m.t + 1e-9 >= self.next_filter:
             self.next_filter = self.m.t + (0.0 if rate is None else 1.0 / rate)
@@ -96,20 +96,20 @@ class RunState:
             self.spread = float(np.max(self.est.evaluator.state.position(self.diag.spread[None])))
 
     def near_goal(self) -> bool:
-        return self.dist < self.cfg.goal_tolerance and self.rot < self.cfg.goal_rotation_tolerance
+        return self.dist < self.cfg.goal.tolerance and self.rot < self.cfg.goal.rotation_tolerance
 
     # -- commands -------------------------------------------------------------------------------
     def command(self) -> None:
         """The phase's next set-point, when a command is due (never in observe mode)."""
         cfg = self.cfg
         self.steps += 1
-        if self.mode is SkillMode.OBSERVE or self.m.t + 1e-9 < self.next_cmd or self.steps <= cfg.wait_steps:
+        if self.mode is SkillMode.OBSERVE or self.m.t + 1e-9 < self.next_cmd or self.steps <= cfg.start.wait_steps:
             return
         target = self.phase.target(self)
-        self.robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.stiffness, oscillation=cfg.oscillation,
-                                            max_linear_velocity=cfg.max_linear_velocity))
+        self.robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.control.stiffness, oscillation=cfg.control.oscillation,
+                                            max_linear_velocity=cfg.control.max_linear_velocity))
         self.counts.commands += 1
-        self.next_cmd += 1.0 / cfg.command_rate_hz
+        self.next_cmd += 1.0 / cfg.control.command_rate_hz
         self.trace.cmd_t.append(self.m.t)
         self.trace.cmd_H_BD.append(target)
 
@@ -120,7 +120,7 @@ class RunState:
     def track_progress(self) -> None:
         """The estimated way to go (`AdaptivePathExecutor.remaining`) and when it last shrank by progress_m."""
         self.togo = self.exe.remaining(self.H_BC_hat, self.H_BD)
-        if self.togo < self.best - self.cfg.progress_m:
+        if self.togo < self.best - self.cfg.goal.progress:
             self.best, self.t_best, self.stall_checked = self.togo, self.m.t, False
 
     def stalled_for(self) -> float:
@@ -133,7 +133,7 @@ class RunState:
         cfg = self.cfg
         self.check_passed = self.check_failed = ""
         self.at_goal = (isinstance(self.phase, Follow) and self.mode is not SkillMode.OBSERVE
-                        and self.exe.at_last_point and self.near_goal() and self.spread < cfg.goal_max_spread)
+                        and self.exe.at_last_point and self.near_goal() and self.spread < cfg.goal.max_spread)
         self.phase.conclude(self)
 
     @property
@@ -148,13 +148,13 @@ class RunState:
         if self.use_camera:  # the camera sees the hole again from the start pose: its ray, as at the start
             self.m = self.skill.init_from_camera(self.robot, self.est, self.m, self.rng)
         if not (self.use_camera and self.m.detections):
-            self.est.respread(cfg.retry_keep, self.rng)
+            self.est.respread(cfg.retry.keep, self.rng)
         self.rejected = 0
         self.reset_progress()
 
     def start_pose_at(self, H_BC: np.ndarray) -> np.ndarray:
         """The path's first point, with `start_offset`, at the hole pose H_BC."""
-        return H_BC @ se3.make_pose(np.eye(3), np.asarray(self.cfg.start_offset)) @ self.skill.path.H_CD[0]
+        return H_BC @ se3.make_pose(np.eye(3), np.asarray(self.cfg.start.offset)) @ self.skill.path.H_CD[0]
 
     # -- the trace and the next measurement -------------------------------------------------------
     def record(self, compute_s: float) -> None:
