@@ -17,7 +17,8 @@ from flexasm.sim.scenario_file import load_scenario
 from flexasm.sim.scenarios import get_scenario
 from flexasm.sim.robot import TimingMode
 from flexasm.skills.base import SkillOutcome
-from flexasm.skills.insert import Control, Feel, Goal, InsertConfig, InsertPart, LocalStep, PathSettings, Retry, Uncertainty
+from flexasm.skills.insert import (Control, Feel, Goal, InsertConfig, InsertPart, LocalStep, PathSettings, Retry,
+                                   Uncertainty)
 
 EXE = str(Path(sys.executable).with_name("flexasm"))
 

@@ -113,7 +113,8 @@ def retry(s: RunState):
 
 def no_progress(s: RunState):
     cfg = s.cfg
-    if s.stalled_for() > cfg.goal.no_progress_s and s.mode is not SkillMode.OBSERVE and not isinstance(s.phase, Retreat):
+    stuck = s.stalled_for() > cfg.goal.no_progress_s
+    if stuck and s.mode is not SkillMode.OBSERVE and not isinstance(s.phase, Retreat):
         return Ending(SkillOutcome.NO_PROGRESS, f"estimated way to go stuck at {1e3 * s.togo:.1f} mm (goal distance "
                                                 f"{1e3 * s.dist:.1f} mm) for {cfg.goal.no_progress_s:.0f} s")
 

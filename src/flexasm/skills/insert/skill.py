@@ -152,8 +152,8 @@ class InsertPart(Skill):
                                camera=self.camera)
         self.trace = InsertTrace()
         d = est.evaluator.state.dim
-        self.trace.hist_edges = np.stack([np.linspace(-cfg.trace.hist_range, cfg.trace.hist_range, cfg.trace.hist_bins + 1)
-                                          for _ in range(d)])
+        r, bins = cfg.trace.hist_range, cfg.trace.hist_bins
+        self.trace.hist_edges = np.stack([np.linspace(-r, r, bins + 1) for _ in range(d)])
         self._warm_up(robot.H_AD, self._warm_up_measurement())
         m = robot.measure()
         s = RunState(self, robot, mode, est, rng, m)

@@ -41,7 +41,8 @@ class RunState:
         self.skill, self.robot, self.mode, self.est, self.rng, self.m = skill, robot, mode, est, rng, m
         self.H_AD = robot.H_AD
         lead = cfg.local.guide_force / min(cfg.control.stiffness[:3]) if cfg.strategy == "locally-guided" else 0.0
-        self.local = LocallyGuidedGenerator(cfg.local.r_m, cfg.local.f, lead) if cfg.strategy != "tilt-and-align" else None
+        guided = cfg.strategy != "tilt-and-align"
+        self.local = LocallyGuidedGenerator(cfg.local.r_m, cfg.local.f, lead) if guided else None
         self.trace = skill.trace
         self.counts = Counts()
         self.use_camera = skill.camera is not None and cfg.start.from_camera
@@ -106,8 +107,9 @@ class RunState:
         if self.mode is SkillMode.OBSERVE or self.m.t + 1e-9 < self.next_cmd or self.steps <= cfg.start.wait_steps:
             return
         target = self.phase.target(self)
-        self.robot.command(ImpedanceCommand(H_BD=target, stiffness=cfg.control.stiffness, oscillation=cfg.control.oscillation,
-                                            max_linear_velocity=cfg.control.max_linear_velocity))
+        c = cfg.control
+        self.robot.command(ImpedanceCommand(H_BD=target, stiffness=c.stiffness, oscillation=c.oscillation,
+                                            max_linear_velocity=c.max_linear_velocity))
         self.counts.commands += 1
         self.next_cmd += 1.0 / cfg.control.command_rate_hz
         self.trace.cmd_t.append(self.m.t)
