@@ -51,12 +51,13 @@ def test_automate_cli_smoke(tmp_path):
     assert res["assemblies"] == names and list(res["summary"]) == names and len(res["setups"]) == 2
     assert len(res["runs"]) == 2 and (out / "result.json").exists() and (out / "runs.jsonl").exists()
     for row in res["runs"]:
-        assert list(row)[:5] == ["case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg"]
+        assert list(row)[:5] == ["case", "success", "execution_time_s", "final_position_error_mm",
+                                 "final_rotation_error_deg"]
         assert row["case"] in names and isinstance(row["success"], bool)
         if row["outcome"] in ("setup_failed", "error"):
             assert not row["success"] and row["reason"]
         else:
-            for k in ("execution_time_s", "position_error_mm", "rotation_error_deg", "estimate_error_mm"):
+            for k in ("execution_time_s", "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm"):
                 assert math.isfinite(row[k]), (k, row)
             assert row["execution_time_s"] <= 10.0 + 1.0
             assert np.all(np.abs(row["offset_mm_deg"]) <= 2.0)

@@ -201,10 +201,10 @@ def test_insertion_experiments_run_end_to_end(experiment, tmp_path):
     out = json.loads(r.stdout)
     assert out["simulated"] and len(out["runs"]) == 1 and out["paper"]
     run = out["runs"][0]
-    for k in ("case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg"):
+    for k in ("case", "success", "execution_time_s", "final_position_error_mm", "final_rotation_error_deg"):
         assert k in run
     assert run["timing_mode"] == "realtime"
-    assert np.isfinite(run["position_error_mm"]) and run["outcome"] in {o.value for o in SkillOutcome}
+    assert np.isfinite(run["final_position_error_mm"]) and run["outcome"] in {o.value for o in SkillOutcome}
     (case, s), = out["summary"].items()
     assert {"success_rate", "mean_execution_time_s", "mean_position_error_mm"} <= set(s)
     assert (tmp_path / "runs.jsonl").exists() and (tmp_path / "result.json").exists()

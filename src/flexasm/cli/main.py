@@ -514,6 +514,7 @@ def _insert(scenario: str, offset: Optional[str], strategy: Optional[str], timin
 
     from flexasm.experiments.figures import insert_commands, insert_errors, insert_sample_evolution
     from flexasm.sim.insert_run import run_insertion
+    from flexasm.settings import to_file
     from flexasm.sim.scenario_file import load_scenario
     from flexasm.sim.robot import TimingMode
 
@@ -554,9 +555,11 @@ def _insert(scenario: str, offset: Optional[str], strategy: Optional[str], timin
         insert_commands(skill.trace, truth, inst.H_BCbar, skill.H_CT, out / "commands.png", title),
         insert_errors(skill.trace, truth, inst.H_BCbar, skill.H_CT, out / "errors.png", title),
     ]
-    summary = {**run.summary(), "offset_mm_deg": off, "reason": run.reason, "seed": seed,
-               "max_contact_force_n": run.max_contact_force_n, "wall_s": run.wall_s, "details": run.details,
-               "recording": run.recording, "figures": [str(f) for f in files]}
+    summary = {**run.as_dict(), "offset_mm_deg": off, "configuration": {"skill": to_file(sc.config),
+               "estimator": to_file(sc.config.estimator), "uncertainty": {
+                   "kind": sc.uncertainty.kind, "position_mm": [1e3 * p for p in sc.uncertainty.position],
+                   "rotation_deg": [math.degrees(r) for r in sc.uncertainty.rotation]}},
+               "figures": [str(f) for f in files]}
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, out / "summary.json")

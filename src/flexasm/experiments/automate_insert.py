@@ -165,11 +165,13 @@ def draw_offset(rng: np.random.Generator) -> list[float]:
     return [float(v) for v in np.r_[p, r]]
 
 
-def _failed_row(case: str, outcome: str, reason: str, **extra) -> dict:
-    nan = float("nan")
-    return {"case": case, "success": False, "execution_time_s": nan, "position_error_mm": nan,
-            "rotation_error_deg": nan, "estimate_error_mm": nan, "outcome": outcome, "reason": reason,
-            "median_compute_ms": nan, **extra}
+def _failed_row(case: str, outcome: str, reason: str, strategy: str = "", offset_mm_deg=(), seed: int = 0,
+                wall_s: float = float("nan"), **extra) -> dict:
+    """The row of a run that did not start, with the keys of every other row."""
+    from flexasm.sim.insert_run import InsertRun
+
+    run = InsertRun.refused(case, strategy, "realtime", outcome, reason, offset_mm_deg, seed, wall_s)
+    return {"case": case, **run.as_dict(), "offset_mm_deg": list(offset_mm_deg), **extra}
 
 
 def collision_penetration(held, env, H_CD: np.ndarray, n_samples: int = 4000) -> float:
@@ -249,12 +251,7 @@ def run_assembly(folder: Path, runs: int, config: InsertConfig, seed: int,
         except Exception as exc:  # a simulator or numerical failure: recorded, the campaign goes on
             done(_failed_row(name, "error", _reason(exc), **common, wall_s=time.perf_counter() - t1))
             continue
-        done({"case": name, "success": run.success, "execution_time_s": run.execution_time_s,
-              "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
-              "estimate_error_mm": run.estimate_error_mm, "outcome": run.outcome, "reason": run.reason,
-              "max_contact_force_n": run.max_contact_force_n, "median_compute_ms": run.details["median_compute_ms"],
-              "estimated_goal_distance_mm": run.details["estimated_goal_distance_mm"],
-              "timing_mode": run.timing_mode, **common, "wall_s": time.perf_counter() - t1})
+        done({"case": name, **run.as_dict(), **common, "wall_s": time.perf_counter() - t1})
     return info
 
 
@@ -300,7 +297,8 @@ def run_experiment(out: Path, subset: int = 3, runs: int = 2, strategy: str = "l
     for case, s in result["summary"].items():
         rs = [r for r in rows if r["case"] == case]
         ok = [r for r in rs if r["success"]]
-        s["mean_rotation_error_deg"] = float(np.mean([r["rotation_error_deg"] for r in ok])) if ok else float("nan")
+        s["mean_rotation_error_deg"] = (float(np.mean([r["final_rotation_error_deg"] for r in ok])) if ok
+                                        else float("nan"))
         s["mean_wall_s_per_run"] = float(np.mean([r["wall_s"] for r in rs]))
     result.update({
         "experiment": "automate", "strategy": strategy, "timing_mode": "realtime", "root": str(root),

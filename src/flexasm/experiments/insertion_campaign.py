@@ -166,7 +166,7 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
 def run_case(c: Case) -> dict:
     """One insertion; the JSON row of the experiment (ground truth enters only the evaluation)."""
     from flexasm.errors import FlexasmError
-    from flexasm.sim.insert_run import run_insertion
+    from flexasm.sim.insert_run import InsertRun, run_insertion
     from flexasm.sim.robot import TimingMode
 
     cfg, unc = c.settings()
@@ -183,32 +183,15 @@ def run_case(c: Case) -> dict:
                                   env_motion=motion, camera=camera, part_friction=c.friction,
                                   record=Path(c.record) if c.record else None)
     except FlexasmError as e:  # refused before the run (e.g. more uncertainty than the strategy handles)
-        nan = float("nan")
-        return {"case": c.case, "scenario": c.scenario, "strategy": cfg.strategy, "offset_mm": list(c.offset_mm),
-                "seed": c.seed, "timing_mode": c.timing, "success": False, "outcome": "setup_failed",
-                "reason": " ".join(str(e).split()), "execution_time_s": nan, "position_error_mm": nan,
-                "rotation_error_deg": nan, "estimate_error_mm": nan, "max_contact_force_n": nan,
-                "median_compute_ms": nan, "wall_s": time.perf_counter() - t0, "speed_mm_s": 1e3 * c.speed,
-                "camera": "none", "recording": None}
+        run = InsertRun.refused(c.scenario, cfg.strategy, c.timing, "setup_failed", " ".join(str(e).split()),
+                                c.offset_mm, c.seed, time.perf_counter() - t0)
     if c.record and run.success:  # only the failures are kept, for `flexasm estimate` and the plots
         shutil.rmtree(c.record, ignore_errors=True)
-    return {"case": c.case, "scenario": c.scenario, "strategy": cfg.strategy, "offset_mm": list(c.offset_mm),
-            "seed": c.seed, "timing_mode": run.timing_mode, "success": run.success, "outcome": run.outcome,
-            "reason": run.reason, "execution_time_s": run.execution_time_s,
-            "position_error_mm": run.final_position_error_mm, "rotation_error_deg": run.final_rotation_error_deg,
-            "estimate_error_mm": run.estimate_error_mm, "max_contact_force_n": run.max_contact_force_n,
-            "median_compute_ms": run.details["median_compute_ms"], "wall_s": time.perf_counter() - t0,
-            "speed_mm_s": 1e3 * c.speed, "camera": run.details.get("camera_mode", "none"), "friction": c.friction,
-            "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
-            "detector": c.detector if c.camera else None,
-            "camera_detections": run.details.get("camera_detections", 0),
-            "camera_rim_fits": run.details.get("camera_rim_fits", 0),
-            "camera_outline_fits": run.details.get("camera_outline_fits", 0),
-            "retries": run.details.get("retries", 0), "camera_recoveries": run.details.get("camera_recoveries", 0),
-            "jams_found": run.details.get("jams_found", 0),
-            "wedged_found": run.details.get("wedged_found", 0),
-            "stall_checks": run.details.get("stall_checks", 0),
-            "recording": c.record if c.record and not run.success else None}
+    row = {"case": c.case, **run.as_dict(), "wall_s": time.perf_counter() - t0, "speed_mm_s": 1e3 * c.speed,
+           "friction": c.friction, "camera_error": [list(e) for e in c.camera_error] if c.camera else None,
+           "detector": c.detector if c.camera else None}
+    row["recording"] = c.record if c.record and not run.success else None
+    return row
 
 
 def _init_worker(threads: int) -> None:
@@ -279,15 +262,15 @@ def summarise(rows: list[dict], paper: dict, goals: dict) -> dict:
             "success_rate": len(ok) / len(rs),
             # Execution time and accuracy over the successful runs, as Table II reports them.
             "mean_execution_time_s": float(np.mean([r["execution_time_s"] for r in ok])) if ok else float("nan"),
-            "mean_position_error_mm": float(np.mean([r["position_error_mm"] for r in ok])) if ok else float("nan"),
+            "mean_position_error_mm": (float(np.mean([r["final_position_error_mm"] for r in ok])) if ok
+                                       else float("nan")),
             "mean_estimate_error_mm": float(np.mean([r["estimate_error_mm"] for r in ok])) if ok else float("nan"),
             "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in dict.fromkeys(r["outcome"] for r in rs)},
             "median_compute_ms": float(np.nanmedian([r["median_compute_ms"] for r in rs]))
             if any(np.isfinite(r["median_compute_ms"]) for r in rs) else float("nan"),
         }
-    runs = [{k: r[k] for k in ("case", "success", "execution_time_s", "position_error_mm", "rotation_error_deg")}
-            | {k: r[k] for k in r if k not in ("case", "success", "execution_time_s", "position_error_mm",
-                                                "rotation_error_deg")} for r in rows]
+    first = ("case", "success", "execution_time_s", "final_position_error_mm", "final_rotation_error_deg")
+    runs = [{k: r[k] for k in first} | {k: r[k] for k in r if k not in first} for r in rows]
     return {"simulated": True, "runs": runs, "summary": summary, "paper": paper, "goals": goals}
 
 

@@ -7,7 +7,7 @@ after and beside the skill, never by it.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
@@ -56,11 +56,30 @@ class InsertRun:
     details: dict = field(default_factory=dict)
     recording: str | None = None
 
+    SUMMARY = ("scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
+               "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm")
+
+    def as_dict(self) -> dict:
+        """The run in one flat mapping: the evaluation's fields, then the skill's own (`details`). Reports,
+        `insert --json` and the experiments' rows are all made from it."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "details"}
+        return {**d, **{k: v for k, v in self.details.items() if k not in d}}
+
     def summary(self) -> dict:
         """The machine-readable line of `flexasm insert --json`."""
-        keys = ("scenario", "strategy", "timing_mode", "success", "outcome", "execution_time_s",
-                "final_position_error_mm", "final_rotation_error_deg", "estimate_error_mm")
-        return {k: getattr(self, k) for k in keys}
+        d = self.as_dict()
+        return {k: d[k] for k in self.SUMMARY}
+
+    @classmethod
+    def refused(cls, scenario: str, strategy: str, timing_mode: str, outcome: str, reason: str, offset_mm, seed: int,
+                wall_s: float) -> InsertRun:
+        """A run that did not start (refused before it, or failed in the simulator): NaN where nothing was
+        measured."""
+        nan = float("nan")
+        return cls(scenario=scenario, strategy=strategy, timing_mode=timing_mode, success=False, outcome=outcome,
+                   reason=reason, execution_time_s=nan, final_position_error_mm=nan, final_rotation_error_deg=nan,
+                   estimate_error_mm=nan, max_contact_force_n=nan, offset_mm=list(offset_mm), seed=seed,
+                   wall_s=wall_s, details={"median_compute_ms": nan})
 
 
 def _check_trajectory_reachable(wc: Workcell, motion, H_CT: np.ndarray) -> None:
