@@ -14,7 +14,7 @@ from flexasm.errors import ConfigError, RecordingError
 from flexasm.estimation.offline import EstimatorConfig, run_offline
 from flexasm.experiments.narrow_passage import ground_truth_position
 from flexasm.robot.recording import Recording
-from flexasm.sim.run import run_scenario
+from flexasm.experiments.scripted_run import run_scenario
 
 EXE = str(Path(sys.executable).parent / "flexasm")
 OFFSET_MM = (0.3, -0.2, 3.0)

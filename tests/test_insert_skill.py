@@ -12,8 +12,8 @@ import pytest
 from flexasm.errors import ConfigError, InputFileError
 from flexasm.geometry import parts
 from flexasm.robot.kinematics import RobotModel
-from flexasm.sim.insert_run import run_insertion
-from flexasm.sim.scenario_file import load_scenario
+from flexasm.experiments.insert_run import run_insertion
+from flexasm.experiments.scenario_file import load_scenario
 from flexasm.sim.scenarios import get_scenario
 from flexasm.sim.robot import TimingMode
 from flexasm.skills.base import SkillOutcome
@@ -127,7 +127,7 @@ def test_the_experiments_run_the_shipped_presets():
     """Every case of the insertion experiments names a preset that loads; the round grid's is the file a user
     runs with `flexasm insert --scenario round-peg-locally-guided`."""
     from flexasm.experiments.insertion_campaign import locally_guided_cases, moving_hole_cases
-    from flexasm.sim.scenario_file import load_preset, preset_names
+    from flexasm.experiments.scenario_file import load_preset, preset_names
 
     cases = [*locally_guided_cases(), *locally_guided_cases("tilt-and-align"), *locally_guided_cases("combined"),
              *moving_hole_cases(runs=1)]
@@ -285,7 +285,7 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
     from dataclasses import replace
 
     from flexasm.experiments.insertion_campaign import moving_hole_camera
-    from flexasm.sim.scenario_file import load_preset
+    from flexasm.experiments.scenario_file import load_preset
 
     base = load_preset("publication-4").config
     est = replace(base.estimator, travel=2e-3, n=100)

@@ -112,7 +112,7 @@ def test_twist_propagations_refuse_a_state_without_orientation():
 def test_a_carried_hole_that_leaves_the_workspace_is_refused_before_the_run():
     from flexasm.errors import ConfigError
     from flexasm.sim.environment import Carried
-    from flexasm.sim.insert_run import run_insertion
+    from flexasm.experiments.insert_run import run_insertion
     from flexasm.sim.robot import TimingMode
 
     with pytest.raises(ConfigError, match="leaves the workspace") as e:

@@ -579,7 +579,7 @@ def test_tilt_and_turn_split_a_rotation():
 
 def test_a_round_pegs_turn_about_its_axis_is_no_assembly_error():
     from flexasm.geometry.se3 import exp_so3, make_pose
-    from flexasm.sim.run import pose_error
+    from flexasm.experiments.scripted_run import pose_error
 
     H_BD = make_pose(exp_so3(np.array([np.deg2rad(0.5), 0.0, 0.0])) @ exp_so3(np.array([0.0, 0.0, np.deg2rad(20.0)])),
                      np.array([0.0, 0.0, 0.001]))

@@ -8,7 +8,7 @@ from flexasm.geometry import se3
 from flexasm.robot.interface import ImpedanceCommand, RobotInterface, RobotStatus
 from flexasm.robot.kinematics import RobotModel
 from flexasm.sim.robot import SimRobot
-from flexasm.sim.run import run_scenario
+from flexasm.experiments.scripted_run import run_scenario
 from flexasm.sim.scenarios import get_scenario
 from flexasm.sim.workcell import SensorConfig, Workcell
 

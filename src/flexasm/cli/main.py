@@ -58,7 +58,7 @@ def _progress(enabled: bool) -> Progress:
 
 
 def _run(name: str, offset: list[float], seed: int, record: Optional[Path], show_progress: bool):
-    from flexasm.sim.run import run_scenario
+    from flexasm.experiments.scripted_run import run_scenario
 
     with _progress(show_progress) as prog:
         task = prog.add_task(f"{name}: scripted insertion", total=None, t=0.0)
@@ -513,9 +513,9 @@ def _insert(scenario: str, offset: Optional[str], strategy: Optional[str], timin
     from rich.table import Table
 
     from flexasm.experiments.figures import insert_commands, insert_errors, insert_sample_evolution
-    from flexasm.sim.insert_run import run_insertion
+    from flexasm.experiments.insert_run import run_insertion
     from flexasm.settings import to_file
-    from flexasm.sim.scenario_file import load_scenario
+    from flexasm.experiments.scenario_file import load_scenario
     from flexasm.sim.robot import TimingMode
 
     if strategy is not None and strategy not in ("tilt-and-align", "locally-guided", "combined"):
@@ -614,7 +614,7 @@ def demo(out: Path = typer.Option(Path("out/demo"), help="report folder")):
 @app.command()
 def schema() -> None:
     """Print the JSON Schema of scenario files (and presets): every field, its type, unit and default."""
-    from flexasm.sim.scenario_file import InsertScenarioSpec
+    from flexasm.experiments.scenario_file import InsertScenarioSpec
 
     typer.echo(json.dumps(InsertScenarioSpec.model_json_schema(), indent=2))
 

@@ -168,7 +168,7 @@ def draw_offset(rng: np.random.Generator) -> list[float]:
 def _failed_row(case: str, outcome: str, reason: str, strategy: str = "", offset_mm_deg=(), seed: int = 0,
                 wall_s: float = float("nan"), **extra) -> dict:
     """The row of a run that did not start, with the keys of every other row."""
-    from flexasm.sim.insert_run import InsertRun
+    from flexasm.experiments.insert_run import InsertRun
 
     run = InsertRun.refused(case, strategy, "realtime", outcome, reason, offset_mm_deg, seed, wall_s)
     return {"case": case, **run.as_dict(), "offset_mm_deg": list(offset_mm_deg), **extra}
@@ -224,7 +224,7 @@ def _reason(exc: BaseException) -> str:
 def run_assembly(folder: Path, runs: int, config: InsertConfig, seed: int,
                  done: Callable[[dict], None]) -> dict:
     """Set one assembly up and run it `runs` times; each row goes to `done`. Returns the setup notes."""
-    from flexasm.sim.insert_run import run_insertion
+    from flexasm.experiments.insert_run import run_insertion
     from flexasm.sim.robot import TimingMode
 
     name = Path(folder).name

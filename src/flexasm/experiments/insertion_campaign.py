@@ -54,7 +54,7 @@ class Case:
 
     def settings(self):
         """(config, uncertainty) of the preset with the case's own fields over it."""
-        from flexasm.sim.scenario_file import load_scenario
+        from flexasm.experiments.scenario_file import load_scenario
 
         sc = load_scenario(self.preset)
         cfg = sc.config
@@ -166,7 +166,7 @@ def moving_hole_cases(runs: int = 10, speeds=(0.002, 0.010), modalities: bool = 
 def run_case(c: Case) -> dict:
     """One insertion; the JSON row of the experiment (ground truth enters only the evaluation)."""
     from flexasm.errors import FlexasmError
-    from flexasm.sim.insert_run import InsertRun, run_insertion
+    from flexasm.experiments.insert_run import InsertRun, run_insertion
     from flexasm.sim.robot import TimingMode
 
     cfg, unc = c.settings()

@@ -14,7 +14,7 @@ import numpy as np
 from flexasm.errors import InputFileError
 from flexasm.robot.log_import import import_log
 from flexasm.robot.recording import Recording, RecordingMeta
-from flexasm.sim.run import recording_meta, robot_info
+from flexasm.experiments.scripted_run import recording_meta, robot_info
 from flexasm.sim.scenarios import get_scenario
 from flexasm.sim.workcell import ArmConfig
 

@@ -82,7 +82,7 @@ class Run:
 def make_recordings(folder: Path, offsets_mm=RECORDING_OFFSETS_MM,
                     progress: Callable[[str], None] | None = None) -> list[Path]:
     """Record the profile-fixture insertions (reused when present)."""
-    from flexasm.sim.run import run_scenario  # the simulator only makes the recordings
+    from flexasm.experiments.scripted_run import run_scenario  # the simulator only makes the recordings
 
     paths = []
     for i, off in enumerate(offsets_mm):

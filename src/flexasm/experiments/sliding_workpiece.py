@@ -63,7 +63,7 @@ def record(peg: str, motion: str, path: Path, seed: int = 0, lift: float = 0.0) 
     from flexasm.robot.recording import RecordingWriter
     from flexasm.sim.environment import Sliding
     from flexasm.sim.robot import SimRobot
-    from flexasm.sim.run import recording_meta
+    from flexasm.experiments.scripted_run import recording_meta
     from flexasm.sim.scenarios import Scenario
     from flexasm.sim.workcell import Workcell
     from flexasm.skills.scripted import run_scripted_insertion

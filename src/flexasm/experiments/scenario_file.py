@@ -24,7 +24,7 @@ from flexasm.errors import ConfigError, FlexasmError, InputFileError
 from flexasm.estimation.offline import EstimatorConfig
 from flexasm.geometry import parts, se3
 from flexasm.settings import describe, file_model, overlay
-from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
+from flexasm.experiments.insert_run import DEFAULT_UNCERTAINTY
 from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from flexasm.skills.insert import PUB5_ESTIMATOR, InsertConfig, Uncertainty
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from flexasm.robot.interface import Measurement
 from flexasm.sim.robot import GroundTruth, SimRobot, TimingMode
-from flexasm.sim.run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
+from flexasm.experiments.scripted_run import POSITION_TOL_MM, ROTATION_TOL_DEG, pose_error, recording_meta
 from flexasm.sim.scenarios import Scenario, get_scenario
 from flexasm.sim.workcell import SensorConfig, Workcell
 
