@@ -149,7 +149,7 @@ class AdaptivePathExecutor:
     # tolerances) than the one it stalled at are taken one per cycle while the part stays stuck (moves less
     # than stall_m a cycle). With the round peg at T-bar's push it spends 1 s on each 2 mm point back to the
     # axis, 8 s in all, the peg jammed at 10 deg the whole time, so it is off by default
-    # (`InsertConfig.walk_blocked`).
+    # (`InsertConfig.path.walk_blocked`).
     # False, False: Alg. 6 as printed.
     take_reached: bool = True
     walk_blocked: bool = False
