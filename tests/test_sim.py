@@ -80,6 +80,27 @@ def test_measurements_at_the_configured_rate_and_without_ground_truth():
     assert 0.3 < tau.std() < 0.7
 
 
+def test_in_realtime_the_arm_moves_on_while_the_caller_computes():
+    """TimingMode: in lockstep every sample reaches the caller; in realtime the next sample is the first at or
+    after the last one plus the caller's wall-clock time since it (the arm does not wait for the estimator)."""
+    import time
+
+    from flexasm.sim.robot import TimingMode
+
+    inst = get_scenario("round-peg").build()
+    for timing, pause in ((TimingMode.LOCKSTEP, 0.1), (TimingMode.REALTIME, 0.1), (TimingMode.REALTIME, 0.0)):
+        robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(1), timing=timing)
+        t = []
+        for _ in range(5):
+            t.append(robot.measure().t)
+            time.sleep(pause)
+        dt = np.diff(t)
+        if timing is TimingMode.LOCKSTEP or pause == 0.0:
+            assert np.all(dt < 1.5 / 33), (timing, dt)  # the next sample
+        else:
+            assert np.all(dt >= pause - 1e-6) and np.all(dt < pause + 0.1), dt
+
+
 def test_force_limit_stops_the_arm_with_a_typed_status():
     inst = get_scenario("round-peg").build(sensor=QUIET)
     wc = Workcell(inst.workcell)
