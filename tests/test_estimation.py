@@ -69,10 +69,10 @@ def test_wrong_joint_count_is_refused(recording, tmp_path):
 
 
 @pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic"),
-                                          ("ess_floor", 1.0), ("ess_floor", 0.0), ("sigma_v_period", -0.2),
-                                          ("stop_rate", -0.5), ("stop_rate", float("nan")),
-                                          ("start_rate", -0.1), ("max_speed", float("inf")),
-                                          ("miss_rule", "magic"), ("support_margin", -1e-3)])
+                                          ("ess_floor", 1.0), ("ess_floor", 0.0), ("stop_rate", -0.5),
+                                          ("stop_rate", float("nan")), ("start_rate", -0.1),
+                                          ("max_speed", float("inf")), ("occlusion_rule", "magic"),
+                                          ("support_margin", -1e-3)])
 def test_impossible_estimator_settings(field, value):
     with pytest.raises(ConfigError, match=field if field != "n" else "N"):
         EstimatorConfig(**{field: value})

@@ -129,30 +129,6 @@ def test_constant_velocity_filter_matches_the_kalman_filter():
     assert np.allclose(var, np.diag(kf.P), rtol=0.25)
 
 
-def test_constant_velocity_noise_with_a_period_wanders_as_fast_per_second_at_any_filter_rate():
-    """Oracle: a random walk of step variance sigma^2 T / period has variance sigma^2 t / period after t
-    seconds, at 5 Hz (Publication 4's rate) as at 33 Hz; without a period the 33 Hz walk is 6.6 times wider."""
-    from flexasm.estimation.propagation import ConstantVelocity
-
-    sig = np.array([0.0, 1e-4, 0.0, 1e-4, 0.0, 0.0])
-    n, t_end = 20_000, 2.0
-    var = {}
-    for rate in (5.0, 33.0):
-        for period in (0.2, None):
-            cv = ConstantVelocity(sig, dt_default=1.0 / rate, period=period)
-            rng = np.random.default_rng(2)
-            X = np.zeros((n, 6))
-            for k in range(int(round(t_end * rate)) + 1):
-                X = cv.propagate(X, Measurement(t=k / rate, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
-            var[rate, period] = X[:, 1].var()
-    expected = sig[1] ** 2 * t_end / 0.2  # the first step (dt_default) adds one more step's share
-    assert var[5.0, 0.2] == pytest.approx(expected * 11 / 10, rel=0.05)
-    assert var[33.0, 0.2] == pytest.approx(expected * 67 / 66, rel=0.05)
-    assert var[33.0, None] / var[5.0, None] == pytest.approx(67 / 11, rel=0.05)
-    with pytest.raises(ConfigError, match="period"):
-        ConstantVelocity(sig, period=0.0)
-
-
 def test_constant_velocity_stops_are_a_poisson_process():
     """Oracle: with stops at rate lambda and no noise, a share exp(-lambda t) still moves after t seconds, and
     the mean distance covered from rest at speed v is v (1 - exp(-lambda t)) / lambda (each particle moves
@@ -218,50 +194,6 @@ def test_an_update_no_particle_explains_is_rejected_and_counted():
     assert pf.n_collapsed == 1 and np.array_equal(pf.X, X0) and np.all(np.isfinite(pf.log_w))
 
 
-def test_contact_gated_search_runs_only_while_a_contact_is_felt():
-    """In free space the search sampler must not move particles (it carried a moving-hole estimate away
-    from the peg at ~20 mm/s); with a contact felt it runs as before."""
-    from flexasm.estimation.propagation import ContactGated
-
-    free, search = PureDiffusion(np.full(3, 0.1e-3)), PureDiffusion(np.full(3, 6e-3))
-    gated = ContactGated(search, free, tau_contact=3.0)
-    X = np.zeros((2000, 3))
-    for tau, expect in ((np.full(7, 0.5), free), (np.r_[4.0, np.zeros(6)], search)):
-        m = Measurement(t=0.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=tau)
-        out = gated.propagate(X, m, np.random.default_rng(3))
-        assert np.array_equal(out, expect.propagate(X, m, np.random.default_rng(3)))
-    with pytest.raises(ConfigError, match="tau_contact"):
-        ContactGated(search, free, tau_contact=0.0)
-
-
-def test_search_rate_searches_each_particle_as_often_per_second_at_any_filter_rate():
-    """A share T / period of the particles gets the search at each step of length T (a binomial count),
-    all of them once T reaches the period; the rest only the diffusion."""
-    from flexasm.estimation.propagation import SearchRate
-
-    class Mark:  # the "search": moves a particle by exactly 1 along x
-        def propagate(self, X, m, rng):
-            return X + np.array([1.0, 0.0, 0.0])
-
-    free = PureDiffusion(np.zeros(3))
-    rate = SearchRate(Mark(), free, period=0.2)
-    X = np.zeros((20_000, 3))
-    rng = np.random.default_rng(4)
-    counts = []
-    for k in range(34):  # 33 Hz for 1 s: the first step has no predecessor and searches all
-        out = rate.propagate(X, Measurement(t=k / 33.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
-        counts.append(int(np.sum(out[:, 0] == 1.0)))
-        assert np.all((out[:, 0] == 0.0) | (out[:, 0] == 1.0))
-    assert counts[0] == len(X)
-    share = (1 / 33.0) / 0.2
-    sd = np.sqrt(len(X) * share * (1 - share))
-    assert all(abs(c - len(X) * share) < 5 * sd for c in counts[1:])
-    out = rate.propagate(X, Measurement(t=2.0, q=np.zeros(7), dq=np.zeros(7), tau_ext=np.zeros(7)), rng)
-    assert np.all(out[:, 0] == 1.0)  # a step longer than the period: every particle searched
-    with pytest.raises(ConfigError, match="search_period"):
-        SearchRate(Mark(), free, period=0.0)
-
-
 class SharpLikelihood:
     """y = x_0 + v, v ~ N(0, r^2), and x_1 > 0 a hard constraint (log 0 elsewhere)."""
 
@@ -303,64 +235,3 @@ def test_tempered_update_is_the_update_with_the_noise_scaled_by_one_over_beta():
     assert mild.step(m).tempering == 1.0
     with pytest.raises(ConfigError, match="ess_floor"):
         ParticleFilter(X0.copy(), still, SharpLikelihood(1.0), rng, ess_floor=1.5)
-
-
-class _ToyEvaluator:
-    """What `ContactMemory` asks of the contact evaluator: the measured pose of D (here x = q[0]) and J_D."""
-
-    def H_CbarD(self, q):
-        H = np.eye(4)
-        H[0, 3] = q[0]
-        return H
-
-    def body_jacobian(self, q):
-        return np.zeros((6, 2))
-
-
-class _StaticGaussian:
-    """A static scalar x observed as y = x + N(0, 0.1^2) when tau_ext[1] == 1; tau_ext[1] == 0: no information."""
-
-    def log_likelihood(self, X, m):
-        return -0.5 * ((m.tau_ext[0] - X[:, 0]) / 0.1) ** 2 * m.tau_ext[1]
-
-
-def _static_run(memory, rng, ys, n_blind=60):
-    """Uniform prior on [-1, 1], `ys` observed at distinct poses, then n_blind measurements without
-    information; big random moves (a search sampler's) at every step."""
-    from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
-
-    lik = ProductLikelihood((BoxSupport(np.array([-1.0]), np.array([1.0])), _StaticGaussian()))
-    pf = ParticleFilter(uniform_box(4000, [0.0], [1.0], rng), PureDiffusion([0.3]), lik, rng, memory=memory)
-    for i, y in enumerate(ys):
-        pf.step(Measurement(t=0.03 * i, q=np.r_[0.01 * i, np.zeros(6)], dq=np.zeros(7), tau_ext=np.array([y, 1.0])))
-    for k in range(n_blind):
-        pf.step(Measurement(t=0.03 * (len(ys) + k), q=np.r_[1.0, np.zeros(6)], dq=np.zeros(7),
-                            tau_ext=np.array([0.0, 0.0])))
-    return pf
-
-
-def test_contact_memory_keeps_a_static_posterior_that_the_moves_would_forget():
-    """Oracle: the exact posterior of a static parameter. Without the memory, moves that only the current
-    (uninformative) measurement judges spread the cloud over the prior again; with it they are
-    Metropolis-Hastings steps towards the posterior of the keyframes and the cloud keeps it."""
-    from flexasm.estimation.memory import ContactMemory
-
-    ys = np.array([0.31, 0.22, 0.28, 0.35])
-    mean, sd = ys.mean(), 0.1 / np.sqrt(len(ys))  # the posterior (the prior is flat over +-1, 14 sd wide)
-    forgot = _static_run(None, np.random.default_rng(1), ys)
-    assert np.std(forgot.X[:, 0]) > 0.4  # near the prior's 0.58
-    mem = ContactMemory(_StaticGaussian(), _ToyEvaluator(), capacity=8)
-    kept = _static_run(mem, np.random.default_rng(1), ys)
-    x = kept.X[:, 0]
-    assert len(mem.keyframes) == 5  # one per informative pose, one for the blind ones (merged)
-    assert abs(x.mean() - mean) < 0.2 * sd and abs(np.std(x) / sd - 1.0) < 0.15, (x.mean(), np.std(x), mean, sd)
-    assert mem.n_rejected > 0.5 * mem.n_tested  # most 0.3-wide moves leave a 0.05-wide posterior
-
-
-def test_contact_memory_is_refused_for_a_moving_part():
-    from flexasm.estimation.offline import EstimatorConfig
-
-    with pytest.raises(ConfigError, match="memory_keyframes"):
-        EstimatorConfig(state="constant-velocity", memory_keyframes=8)
-    with pytest.raises(ConfigError, match="memory_keyframes"):
-        EstimatorConfig(memory_keyframes=0)

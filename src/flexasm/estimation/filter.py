@@ -99,9 +99,6 @@ class ParticleFilter:
     # of the right penetration and loses the cloud's spread across the face, which the touch does not observe
     # (docs/decisions.md, "Adaptive tempering"). None: the dissertation's update.
     ess_floor: float | None = None
-    # A static state's memory of past contacts (`memory.ContactMemory`): the propagation's moves become
-    # Metropolis-Hastings steps against it. None: the dissertation's filter.
-    memory: object = None
     log_w: np.ndarray = field(default=None)
     n_skipped: int = 0  # measurements skipped because they were not finite
     n_collapsed: int = 0  # updates rejected because no particle could explain the measurement
@@ -133,18 +130,12 @@ class ParticleFilter:
             return None
         X_prev = self.X
         self.X = self.propagation.propagate(self.X, measurement, self.rng)
-        LL_prev = None
-        if self.memory is not None:
-            LL_prev = self.memory.LL
-            self.X = self.memory.accept(X_prev, self.X, self.rng)
         ll = self.likelihood.log_likelihood(self.X, measurement)
         ll = np.where(np.isnan(ll), -np.inf, ll)
         if not np.any(np.isfinite(self.log_w + ll)):
             # No particle explains the measurement (e.g. all moved outside the prior's support): keep the
             # previous set rather than dividing by zero; counted, so a collapsing filter is visible.
             self.X = X_prev
-            if self.memory is not None:
-                self.memory.LL = LL_prev
             self.n_collapsed += 1
             return None
         max_ll = float(np.max(ll))
@@ -161,10 +152,6 @@ class ParticleFilter:
             idx = systematic_resample(self.log_w, self.rng)
             self.X = self.X[idx]
             self.log_w = np.full(self.n, -np.log(self.n))
-            if self.memory is not None:
-                self.memory.reindex(idx)
-        if self.memory is not None:
-            self.memory.observe(measurement, self.X)
         d = StepDiagnostics(measurement.t, float(ess), spread, max_ll, resample, beta)
         self.history.append(d)
         return d

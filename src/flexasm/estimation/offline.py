@@ -14,10 +14,10 @@ import numpy as np
 
 from flexasm.errors import (ConfigError, RecordingError, check_fraction, check_in, check_integer, check_nonnegative,
                             check_optional_positive, check_positive)
-from flexasm.estimation.filter import ParticleFilter, normalise
+from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
-from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ContactGated, ForceProjection,
-                                           GaussianSampler, PureDiffusion, SearchRate)
+from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity, ForceProjection, GaussianSampler,
+                                           PureDiffusion)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
                                        TactileLikelihood, _valid_support_fit)
@@ -54,20 +54,8 @@ class EstimatorConfig:
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
     d_t: float = 2.0e-3  # m
-    # Nm: the search sampler runs only while |tau_ext| reaches this (`propagation.ContactGated`); None:
-    # at every step (the papers).
-    search_tau: float | None = None
-    # s: each particle gets the search sampler 1 / search_period times a second (`propagation.SearchRate`),
-    # the diffusion otherwise; None: at every step (the papers).
-    search_period: float | None = None
     sigma_v: float = 0.1e-3  # m/s per step, velocity noise in x and y of the constant-velocity state (Pub. 4
     # Table 1: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0): the hole moves on the table, not up or down)
-    # s: the step period sigma_v is given for (`ConstantVelocity.period`), e.g. 0.2 s, Publication 4's 5 Hz
-    # filter. None: per step of flexasm's filter (every measurement, 33 Hz), which lets the velocity wander 2.6
-    # times as fast per second. Kept None: with 0.2 s the estimate of the carried hole reached 0.8 of its
-    # 2 mm/s only after 9 s and lagged it by 9 mm at the first touch (square pair, lockstep: failed; per step:
-    # tracked, succeeded).
-    sigma_v_period: float | None = None
     # 1/s: rate at which a moving part may stop (`ConstantVelocity.stop_rate`); 0: the paper's constant velocity.
     stop_rate: float = 0.0
     # 1/s and m/s: rate at which a particle's velocity is drawn anew within +-max_speed in x and y (a part may
@@ -107,9 +95,6 @@ class EstimatorConfig:
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
     ess_floor: float | None = None  # `ParticleFilter.ess_floor` (adaptive tempering); None: the papers' update
-    # Keyframes of the memory against which a static state's moves are tested (`memory.ContactMemory`, not in
-    # the papers); None: none, the papers' filter.
-    memory_keyframes: int | None = None
     # The point estimate the skills steer by (`Estimator.point`): "mean", the papers' weighted mean; or
     # "mode", the mean of the particles within mode_radius of the densest one, which for a cloud of
     # several modes (a ring of hole positions around a peg resting on the face; mirror-image contacts)
@@ -140,24 +125,18 @@ class EstimatorConfig:
         check_nonnegative(self, "support_margin", quantity="length", unit="m")
         check_in(self, "miss_rule", ("disc", "silhouette"))
         check_in(self, "occlusion_rule", ("particle", "detection"), "must be 'particle' (Pub. 4) or 'detection'")
-        check_optional_positive(self, "search_period", "sigma_v_period", quantity="time", unit="s")
         check_nonnegative(self, "stop_rate", "start_rate", quantity="rate", unit="1/s")
         check_nonnegative(self, "max_speed", quantity="speed", unit="m/s")
         if self.start_rate > 0 and not (self.max_speed > 0 and self.sigma_v > 0):
             raise ConfigError("start_rate", self.start_rate, "needs max_speed > 0 and sigma_v > 0")
         if self.ess_floor is not None and not (np.isfinite(self.ess_floor) and 0.0 < self.ess_floor < 1.0):
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
-        check_integer(self, "memory_keyframes", minimum=1, optional=True)
-        if self.memory_keyframes is not None and self.state == "constant-velocity":
-            raise ConfigError("memory_keyframes", self.memory_keyframes,
-                              "needs a static state: a moving part's past contacts say nothing about where it is now")
         check_fraction(self, "reset_share")
         check_optional_positive(self, "sigma_f", quantity="force", unit="N")
         if not _valid_support_fit(self.support_fit):
             raise ConfigError("support_fit", self.support_fit,
                               "must be null, 'hull' or a finite number > 0 (standard deviations)")
         check_optional_positive(self, "torque_correlation_s", problem="must be null or a time > 0 in s")
-        check_optional_positive(self, "search_tau", quantity="torque", unit="Nm")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         check_in(self, "init", ("uniform", "gaussian"))
@@ -276,16 +255,12 @@ class Estimator:
             prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
         else:
             prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
-        if cfg.search_tau is not None and cfg.policy != "diffusion":
-            prop = ContactGated(prop, diffusion, cfg.search_tau)
-        if cfg.search_period is not None and cfg.policy != "diffusion" and cfg.tactile:
-            prop = SearchRate(prop, diffusion, cfg.search_period)
         if cfg.force_projection:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
             prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
-                                           period=cfg.sigma_v_period, stop_rate=cfg.stop_rate,
-                                           start_rate=cfg.start_rate, max_speed=cfg.max_speed), prop))
+                                           stop_rate=cfg.stop_rate, start_rate=cfg.start_rate,
+                                           max_speed=cfg.max_speed), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
         lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s,
                                 cfg.support_fit)
@@ -335,14 +310,7 @@ class Estimator:
             exclusions = ExcludedRegions(state)
             factors = lik.factors if isinstance(lik, ProductLikelihood) else (lik,)
             lik = ProductLikelihood((*factors, exclusions))
-        memory = None
-        if cfg.memory_keyframes is not None and cfg.tactile:
-            from flexasm.estimation.memory import ContactMemory
-
-            memory = ContactMemory(TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f,
-                                                     support_fit=cfg.support_fit), ev,
-                                   capacity=cfg.memory_keyframes)
-        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor, memory=memory)
+        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor)
         return cls(pf, ev, cfg, exclusions)
 
     @classmethod
@@ -379,8 +347,6 @@ class Estimator:
             fresh = draw_prior(self.config, f.n - n_keep, rng)
         f.X = np.concatenate([kept, fresh])
         f.log_w = np.full(f.n, -np.log(f.n))
-        if f.memory is not None:  # the fresh particles weighed by the contacts so far
-            f.log_w = normalise(f.memory.refresh(f.X))
 
     def point(self) -> np.ndarray:
         """The state the skills steer by: the weighted mean, or the mean of the densest mode

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexasm.errors import ConfigError, check_nonnegative, check_optional_positive, check_positive
+from flexasm.errors import ConfigError, check_nonnegative
 from flexasm.robot.interface import Measurement
 
 FREE, CONTACT, INVALID = 0, 1, 2  # eq. 3.19, as returned by the contact model
@@ -104,15 +104,9 @@ class BridgeTest:
 class ConstantVelocity:
     """x_k = (I_3 kron [[1, T], [0, 1]]) x_{k-1} + u_k on x = (x, xd, y, yd, z, zd) (eq. 3.50, Alg. 4).
 
-    The noise is a random change of velocity applied at the end of each period
+    The noise is a random change of velocity applied at each step, whatever its length
     (Publication 4: Sigma_x = diag(0, 0.1 mm/s, 0, 0.1 mm/s, 0, 0)). T is the time
     since the previous measurement, taken from the measurements' time stamps.
-
-    `period`: the step period sigma is given for. Publication 4's filter stepped with its 5 Hz command
-    rate, flexasm's with every 33 Hz measurement; the same sigma per step would let the velocity wander
-    sqrt(6.6) = 2.6 times as fast per second. With a period the noise of a step of length T is
-    sigma sqrt(T / period): a random walk whose spread per second does not depend on the filter's rate.
-    None: sigma per step, whatever its length.
 
     `stop_rate` (1/s, not in Publication 4): a moving part may stop. Each particle's velocity is set to zero
     with probability 1 - exp(-stop_rate T) per step, a jump process beside the random walk: a carried part
@@ -133,14 +127,12 @@ class ConstantVelocity:
 
     sigma: np.ndarray  # (6,) standard deviations in (x, xd, y, yd, z, zd)
     dt_default: float = 1.0 / 33.0  # s, used for the first step
-    period: float | None = None  # s
     stop_rate: float = 0.0  # 1/s
     start_rate: float = 0.0  # 1/s
     max_speed: float = 0.0  # m/s, on each axis that walks
 
     def __post_init__(self):
         self.sigma = _sigma(self.sigma, 6, "sigma_x")
-        check_optional_positive(self, "period", quantity="time", unit="s")
         check_nonnegative(self, "stop_rate", "start_rate", quantity="rate", unit="1/s")
         check_nonnegative(self, "max_speed", quantity="speed", unit="m/s")
         if self.start_rate > 0 and not (self.max_speed > 0 and np.any(self.sigma[1::2] > 0)):
@@ -156,8 +148,7 @@ class ConstantVelocity:
         self._t_prev = t
         out = X.copy()
         out[:, 0::2] += dt * X[:, 1::2]
-        scale = 1.0 if self.period is None else np.sqrt(dt / self.period)
-        out += rng.standard_normal(X.shape) * (self.sigma * scale)
+        out += rng.standard_normal(X.shape) * self.sigma
         if self.stop_rate > 0:
             stopped = rng.random(len(X)) < -np.expm1(-self.stop_rate * dt)
             out[np.ix_(stopped, [1, 3, 5])] = 0.0
@@ -217,61 +208,4 @@ class ForceProjection:
         u_Cbar = u_D @ ev.H_CbarD(q)[:3, :3].T  # moving C along +u presses it into D
         pos = list(getattr(ev.state, "position_index", (0, 1, 2)))
         out[np.ix_(idx, pos)] += step[:, None] * u_Cbar
-        return out
-
-
-@dataclass
-class ContactGated:
-    """The search sampler only while the joints feel a contact (|tau_ext| >= tau_contact); else `free`.
-
-    Not in the papers, which search at every step. In free space the search has nothing to find, yet the
-    bridge test moves particles by up to half its 6 mm draws per step; while the peg chases the estimate,
-    every hypothesis under the peg dies and the moves carry the survivors ahead of it, so the estimate flees
-    the peg (docs/decisions.md, "Alternatives that measure no better").
-    """
-
-    search: object  # GaussianSampler or BridgeTest
-    free: object  # the propagation without search (the diffusion)
-    tau_contact: float = 3.0  # Nm, about twice the sensor noise's norm (0.5 Nm per joint of 7)
-
-    def __post_init__(self):
-        check_positive(self, "tau_contact", quantity="torque", unit="Nm")
-
-    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
-        if np.linalg.norm(measurement.tau_ext) < self.tau_contact:
-            return self.free.propagate(X, measurement, rng)
-        return self.search.propagate(X, measurement, rng)
-
-
-@dataclass
-class SearchRate:
-    """The search sampler for a random share min(1, T / period) of the particles at each step of length T,
-    `free` (the diffusion) for the rest: each particle is searched `1 / period` times a second on average,
-    however often the filter runs.
-
-    Not in the papers. Publication 4's filter ran the bridge test at its 5 Hz command rate; flexasm's runs at
-    every 33 Hz measurement, so the search's moves (up to half of a 6 mm draw) can carry a particle 6.6 times
-    as far per second, ahead of a peg that slides over a face and kills every hypothesis under it.
-    """
-
-    search: object  # GaussianSampler or BridgeTest
-    free: object  # the propagation without search (the diffusion)
-    period: float = 0.2  # s, Publication 4's step at 5 Hz
-
-    def __post_init__(self):
-        if not (np.isfinite(self.period) and self.period > 0):
-            raise ConfigError("search_period", self.period, "must be a finite time > 0 in s")
-        self._t_prev: float | None = None
-
-    def propagate(self, X: np.ndarray, measurement: Measurement, rng: np.random.Generator) -> np.ndarray:
-        t = measurement.t
-        dt = self.period if self._t_prev is None else max(t - self._t_prev, 0.0)
-        self._t_prev = t
-        share = min(1.0, dt / self.period)
-        if share >= 1.0:
-            return self.search.propagate(X, measurement, rng)
-        out = self.free.propagate(X, measurement, rng)
-        pick = np.flatnonzero(rng.random(len(X)) < share)
-        if pick.size:
-            out[pick] = self.search.propagate(X[pick], measurement, rng)
         return out
