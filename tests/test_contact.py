@@ -411,71 +411,6 @@ def test_pressure_centre_of_a_face_half_over_an_edge(slab):
     assert free.state == ContactState.FREE and np.all(free.wrench_D == 0)  # free: as before
 
 
-def test_support_of_a_face_half_over_an_edge_is_the_overlap(slab):
-    """The 20 x 20 mm face pressed 0.5 mm onto the block with 15 of its 20 mm over it: the penetrating points
-    cover a 15 x 20 mm rectangle, whose covariance is diag(15^2, 20^2) / 12 mm^2 (a uniform rectangle); centred,
-    20^2 / 12 both ways; free, none. The same with either point of application."""
-    box = trimesh.creation.box((0.02, 0.02, 0.01), translation(0, 0, 0.005))
-    shell = PointShell.from_mesh(box, 1 * MM)
-    for application in ("deepest", "pressure"):
-        model = ContactModel(slab, shell, application=application)
-        S = model.query(translation(0.025, 0.0, -0.5 * MM)).support / MM**2
-        np.testing.assert_allclose(np.diag(S), [15**2 / 12, 20**2 / 12, 0.0], atol=2.0)
-        assert abs(S[0, 1]) < 1.0
-        S = model.query(translation(0.0, 0.0, -0.5 * MM)).support / MM**2
-        np.testing.assert_allclose(np.diag(S), [20**2 / 12, 20**2 / 12, 0.0], atol=2.0)
-        S = model.query(np.stack([translation(0.0, 0.0, 0.5 * MM), translation(0.025, 0.0, -0.5 * MM)])).support
-        assert np.all(S[0] == 0) and S[1, 0, 0] > 0
-
-
-def test_hull_of_a_face_half_over_an_edge_is_the_overlap(slab):
-    """The 20 x 20 mm face pressed 0.5 mm onto the block with 15 of its 20 mm over it (x in [-10, 5] mm of D):
-    the support function of the penetrating points about the pressure centre (-2.5, 0) mm, in the plane across
-    the force (+z; `tangent_basis`: e1 = y, e2 = -x), is the rectangle's: along +x 7.5 mm, -x 7.5, +-y 10, the
-    diagonals 7.5 cos 45 + 10 sin 45. Without hull directions none is computed; free, zeros."""
-    from flexasm.estimation.tactile import tangent_basis
-
-    box = trimesh.creation.box((0.02, 0.02, 0.01), translation(0, 0, 0.005))
-    model = ContactModel(slab, PointShell.from_mesh(box, 1 * MM), application="pressure", hull_directions=16)
-    res = model.query(translation(0.025, 0.0, -0.5 * MM))
-    np.testing.assert_allclose(res.deepest_point[:2], [-2.5 * MM, 0.0], atol=0.3 * MM)
-    P = tangent_basis(res.wrench_D[None, :3] / np.linalg.norm(res.wrench_D[:3]))[0]
-    dirs_D = model.hull_dirs @ P.T  # (16, 3): each direction in D
-    corners = np.array([[x, y, 0.0] for x in (-10 * MM, 5 * MM) for y in (-10 * MM, 10 * MM)]) - res.deepest_point
-    expected = np.max(corners @ dirs_D.T, axis=0)
-    axes = np.arange(0, 16, 4)  # +y, -x, -y, +x: the rectangle's sides, to the shell's spacing
-    np.testing.assert_allclose(res.hull[axes], expected[axes], atol=0.7 * MM)
-    np.testing.assert_allclose(res.hull, expected, atol=1.2 * MM)  # the corners at the block's edge: the voxels
-    assert ContactModel(slab, PointShell.from_mesh(box, 1 * MM)).query(np.eye(4)).hull is None
-    free = model.query(translation(0.025, 0.0, 0.5 * MM))
-    assert np.all(free.hull == 0)
-    with pytest.raises(ConfigError, match="hull_directions"):
-        ContactModel(slab, PointShell.from_mesh(box, 1 * MM), hull_directions=2)
-
-
-@pytest.mark.parametrize("application", ["deepest", "pressure"])
-def test_hull_matches_the_penetrating_points_of_the_reference(application, round_model):
-    """On random poses of the round peg: the kernel's support function equals the plain-numpy one of every
-    shell point with phi > 0 (no culling), about the kernel's Q, in the force's `tangent_basis`."""
-    from flexasm.estimation.tactile import tangent_basis
-
-    model = ContactModel(round_model.voxelmap, round_model.pointshell, application=application, hull_directions=12)
-    H = peg_poses(np.random.default_rng(5), 200)
-    res = model.query(H)
-    vm, ps = model.voxelmap, model.pointshell
-    pts_C = np.einsum("nij,pj->npi", H[:, :3, :3], ps.points) + H[:, None, :3, 3]
-    phi = reference.sdf(vm.values, vm.origin, vm.spacing, pts_C)
-    f = res.wrench_D[:, :3]
-    touching = np.flatnonzero(np.linalg.norm(f, axis=1) > 0)
-    assert touching.size > 30
-    P = tangent_basis(f[touching] / np.linalg.norm(f[touching], axis=1, keepdims=True))
-    for n, i in enumerate(touching):
-        rel = ps.points[phi[i] > 0] - res.deepest_point[i]
-        expected = np.max(rel @ P[n] @ model.hull_dirs.T, axis=0)
-        np.testing.assert_allclose(res.hull[i], expected, atol=1e-9)
-    assert np.all(res.hull[np.linalg.norm(f, axis=1) == 0] == 0)
-
-
 def test_box_pressed_into_a_cylinder_side(cache_dir):
     """A box face 1 mm inside a vertical 30 mm-radius cylinder: d = 1 mm, force radial (+x)."""
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.04, sections=256, transform=translation(0, 0, -0.02))
@@ -622,21 +557,3 @@ def test_open_meshes_refused_or_repaired(tmp_path, caplog):
     assert vm.distance(np.zeros((1, 3)))[0] == pytest.approx(0.01, abs=1e-6)
 
 
-def test_edge_points_find_an_edge_contact_the_surface_sampling_misses(slab):
-    """A box standing on one edge (turned 45 deg about x), the edge 0.5 mm into the block's top: the surface
-    sampling at 3 mm sees one face's points near the edge (force along that face's normal, 45 deg off the
-    block's), the edge points (0.5 mm) see the edge (depth and the force of the block's top)."""
-    box = trimesh.creation.box((0.02, 0.02, 0.02))
-    box.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 4, [1, 0, 0]))
-    box.apply_translation([0.0, 0.0, -box.bounds[0][2]])  # the lowest edge at z = 0 in D
-    H = translation(0.0, 0.0, -0.5 * MM)
-    plain = ContactModel(slab, PointShell.from_mesh(box, 3 * MM)).query(H)
-    edged_shell = PointShell.from_mesh(box, 3 * MM, edge_spacing=0.5 * MM)
-    edged = ContactModel(slab, edged_shell).query(H)
-    assert angle_deg(plain.wrench_D[:3], [0, 0, 1]) > 30.0
-    assert abs(edged.distance - 0.5 * MM) < 0.1 * MM
-    assert angle_deg(edged.wrench_D[:3], [0, 0, 1]) < 10.0
-    n_edge = len(edged_shell.points) - len(PointShell.from_mesh(box, 3 * MM).points)
-    assert n_edge == 12 * 40  # 12 edges of 20 mm, one point per 0.5 mm
-    with pytest.raises(ConfigError, match="edge_spacing"):
-        PointShell.from_mesh(box, 3 * MM, edge_spacing=0.0)

@@ -30,100 +30,6 @@ def test_cone_fit_is_the_constrained_least_squares_minimum():
         assert got[i] >= best - 1e-6  # the scan's resolution
 
 
-def test_two_discs_fit_is_the_constrained_least_squares_minimum():
-    """`_fit_terms` with two terms (friction and the support) against SLSQP on the same convex problem."""
-    from scipy.optimize import minimize
-
-    from flexasm.estimation.tactile import _fit_terms
-
-    rng = np.random.default_rng(2)
-    N = 20
-    r, A1, A2 = rng.normal(size=(N, 7)), rng.normal(size=(N, 7, 2)), rng.normal(size=(N, 7, 2))
-    rho1, rho2 = rng.uniform(0.1, 1.0, N), rng.uniform(0.1, 1.0, N)
-    got = np.linalg.norm(_fit_terms(r, [(A1, rho1), (A2, rho2)], rounds=30), axis=1)
-    for i in range(N):
-        def cost(x):
-            return float(np.sum((r[i] - A1[i] @ x[:2] - A2[i] @ x[2:]) ** 2))
-        cons = [{"type": "ineq", "fun": lambda x, i=i: rho1[i] ** 2 - x[:2] @ x[:2]},
-                {"type": "ineq", "fun": lambda x, i=i: rho2[i] ** 2 - x[2:] @ x[2:]}]
-        best = np.sqrt(minimize(cost, np.zeros(4), constraints=cons, method="SLSQP", tol=1e-12).fun)
-        assert abs(got[i] - best) < 1e-4 * max(1.0, best)
-        assert got[i] <= np.linalg.norm(cone_fit(r[i:i + 1], A1[i:i + 1], rho1[i:i + 1])) + 1e-9
-
-
-def test_polygon_fit_is_the_constrained_least_squares_minimum():
-    """`polygon_fit` against SLSQP on the same convex problem: polygons of random point clouds (the support
-    function along 16 directions), some containing the free minimiser, most not."""
-    from scipy.optimize import minimize
-
-    from flexasm.estimation.tactile import polygon_fit
-
-    rng = np.random.default_rng(3)
-    N, M = 40, 16
-    a = 2 * np.pi * np.arange(M) / M
-    U = np.stack([np.cos(a), np.sin(a)], axis=1)
-    r, A = rng.normal(size=(N, 7)), rng.normal(size=(N, 7, 2))
-    pts = rng.normal(size=(N, 12, 2)) * rng.uniform(0.05, 2.0, (N, 1, 2)) + rng.normal(size=(N, 1, 2))
-    pts[:, 0] = 0.0  # t = 0 (the force at Q) lies in every polygon, as Q lies in its support
-    h = np.max(np.einsum("npa,ma->npm", pts, U), axis=1)
-    got = np.linalg.norm(polygon_fit(r, A, U, h), axis=1)
-    n_inside = 0
-    for i in range(N):
-        cons = {"type": "ineq", "fun": lambda t, i=i: h[i] - U @ t, "jac": lambda t: -U}
-        x0 = pts[i].mean(axis=0)
-        sol = minimize(lambda t, i=i: float(np.sum((r[i] - A[i] @ t) ** 2)), x0, constraints=[cons], method="SLSQP",
-                       tol=1e-14)
-        best = np.sqrt(sol.fun)
-        assert abs(got[i] - best) < 1e-5 * max(1.0, best), i
-        n_inside += bool(np.all(U @ np.linalg.lstsq(A[i], r[i], rcond=None)[0] <= h[i]))
-    assert 0 < n_inside < N  # both branches were tested
-    # Through `_fit_terms` with a disc beside it, the joint minimum is at most either term's alone (each may be 0).
-    from flexasm.estimation.tactile import _fit_terms
-
-    A2, rho = rng.normal(size=(N, 7, 2)), rng.uniform(0.1, 1.0, N)
-    both = np.linalg.norm(_fit_terms(r, [lambda x: polygon_fit(x, A, U, h), (A2, rho)], rounds=30), axis=1)
-    assert np.all(both <= got + 1e-9)
-    assert np.all(both <= np.linalg.norm(cone_fit(r, A2, rho), axis=1) + 1e-9)
-
-
-def test_magnitude_and_point_of_application_fit_is_the_constrained_minimum():
-    """`magnitude_polygon_fit` against SLSQP in (m, delta): the force magnitude around its prior and its point
-    of application anywhere in a polygon that holds 0, fitted together."""
-    from scipy.optimize import minimize
-
-    from flexasm.estimation.tactile import magnitude_polygon_fit
-
-    rng = np.random.default_rng(4)
-    K, M, n = 30, 16, 7
-    a_ = 2 * np.pi * np.arange(M) / M
-    U = np.stack([np.cos(a_), np.sin(a_)], axis=1)
-    tau, a, B = rng.normal(size=n) * 3, rng.normal(size=(K, n)), rng.normal(size=(K, n, 2)) * 20
-    pts = rng.normal(size=(K, 12, 2)) * rng.uniform(0.005, 0.05, (K, 1, 2)) + rng.normal(size=(K, 1, 2)) * 0.02
-    pts[:, 0] = 0.0
-    h = np.max(np.einsum("kpa,ma->kpm", pts, U), axis=1)
-    f0 = rng.uniform(0.0, 20.0, K)
-    wt, wf = 1.0, 1.0 / 20.0**2
-    m, s = magnitude_polygon_fit(tau, a, B, U, h, f0, wt, wf)
-
-    def cost(k, m, d):
-        return wt * np.sum((tau - m * a[k] - m * B[k] @ d) ** 2) + wf * (m - f0[k]) ** 2
-
-    n_moved = 0
-    for k in range(K):
-        d = s[k] / m[k] if m[k] > 0 else np.zeros(2)
-        assert np.all(U @ d <= h[k] + 1e-7) and m[k] >= 0
-        got = cost(k, m[k], d)
-        best = np.inf
-        for x0 in (np.r_[f0[k], 0.0, 0.0], np.r_[f0[k], pts[k, 1]], np.r_[1.0, pts[k].mean(axis=0)]):
-            sol = minimize(lambda x, k=k: cost(k, x[0], x[1:]), x0, method="SLSQP", tol=1e-14,
-                           bounds=[(0, None), (None, None), (None, None)],
-                           constraints=[{"type": "ineq", "fun": lambda x, k=k: h[k] - U @ x[1:]}])
-            best = min(best, sol.fun)
-        assert got <= best + 1e-5 * max(1.0, best), k  # SLSQP's answers break the constraints by ~1e-7 m
-        n_moved += bool(np.linalg.norm(d) > 1e-6)
-    assert n_moved > K // 2
-
-
 def test_tangent_basis_is_orthonormal_and_perpendicular():
     u = np.random.default_rng(1).normal(size=(50, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
@@ -220,29 +126,6 @@ def test_a_free_force_magnitude_explains_the_torques_at_every_depth_in_contact()
     assert np.allclose(TactileLikelihood(ev, mu=0.3, sigma_f=1e-6).log_likelihood(X, m), ll_fixed, rtol=1e-4, atol=1e-3)
 
 
-def test_correlated_torques_count_by_the_time_between_measurements():
-    """TactileLikelihood.correlation_s: a sample 0.03 s after the last counts 0.03 / 0.15 of one; the
-    configuration-space term (penetration beyond d_t) counts in full."""
-    from dataclasses import replace as dc_replace
-
-    inst, robot, sliding = _drag_over_the_rim()
-    contact = build_contact_model(inst.workcell.held, inst.workcell.env, EstimatorConfig())
-    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
-    m, _ = sliding[len(sliding) // 2]
-    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(-1e-3, 4e-3, 41)], axis=1)  # 4 mm: beyond d_t
-    full = TactileLikelihood(ev, mu=0.3).log_likelihood(X, m)
-    lik = TactileLikelihood(ev, mu=0.3, correlation_s=0.15)
-    assert np.allclose(lik.log_likelihood(X, m), full)  # the first measurement counts in full
-    later = lik.log_likelihood(X, dc_replace(m, t=m.t + 0.03))
-    over = ev.query(X, m.q).distance > contact.d_t
-    assert over.any() and (~over).sum() > 10
-    assert np.allclose(later[~over], 0.2 * full[~over])
-    d_term = -0.5 * ((ev.query(X, m.q).distance[over] - contact.d_t) / lik.sigma_d) ** 2
-    assert np.allclose(later[over] - d_term, 0.2 * (full[over] - d_term))
-    with pytest.raises(ConfigError, match="correlation_s"):
-        TactileLikelihood(ev, correlation_s=0.0)
-
-
 def _press_upright(scenario, x, below, tilt_y=0.0):
     """Bring the held part upright 10 mm above the environment part's entrance, `x` beside its axis, then
     command it `below` under the entrance and hold: the last 60 samples in contact (noise-free torques).
@@ -262,67 +145,6 @@ def _press_upright(scenario, x, below, tilt_y=0.0):
     if tilt_y:
         samples = go((x, 0.0, -below), 60, tilt_y)[30:]
     return inst, robot, [(m, gt) for m, gt in samples if gt.contact_force > 5.0]
-
-
-def _stand_flat_beside_the_hole(offset=0.025):
-    """Press the upright round peg (79 mm) flat onto the top face of the 80 mm hole, `offset` beside the axis,
-    and hold it there: it overlaps the opening and stands on the crescent of face around it."""
-    return _press_upright("round-peg-1mm", offset, 0.004)  # 4 mm below the face: 12 N at 3000 N/m
-
-
-def test_a_face_held_up_anywhere_in_its_support_explains_the_torques_of_a_peg_standing_flat():
-    """Oracle: MuJoCo. The peg stands still with no orientation error, so the contact's moment about D is the
-    controller's, about zero, while the pressure centre of the crescent that holds it up lies ~25 mm off D's
-    axis: at 12 N that point predicts a moment of ~0.3 Nm the contact does not have. Fitted within 2 standard
-    deviations of the crescent's spread, the force acts nearer D and explains the torques about as well as
-    the force alone can."""
-    inst, robot, standing = _stand_flat_beside_the_hole()
-    assert len(standing) > 30, "the peg did not stand on the face"
-    cfg = EstimatorConfig(contact_application="pressure")
-    contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
-    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
-    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(0.0, 0.2e-3, 41)], axis=1)  # the true hole, raised
-    best = {}
-    for k in (None, 2.0):
-        lik = TactileLikelihood(ev, mu=0.3, sigma_f=50.0, support_fit=k)
-        best[k] = np.median([np.min(np.linalg.norm(lik.residual(X, m)[0], axis=1)) for m, _ in standing])
-    q = ev.query(X[20:21], standing[0][0].q)
-    assert np.linalg.norm(q.deepest_point[0, :2]) > 15e-3  # the pressure centre, far from D's axis
-    tau = np.median([np.linalg.norm(m.tau_ext) for m, _ in standing])
-    # Measured: 0.13 Nm fixed (friction absorbs part of the moment, with the wrong force) and 0.015 Nm fitted,
-    # of |tau_ext| = 7.9 Nm.
-    assert best[None] > 0.01 * tau
-    assert best[2.0] < 0.25 * best[None]
-    with pytest.raises(ConfigError, match="support_fit"):
-        TactileLikelihood(ev, support_fit=0.0)
-    with pytest.raises(ConfigError, match="support_fit"):
-        EstimatorConfig(support_fit=float("nan"))
-
-
-def test_the_support_fit_never_explains_less_and_leaves_free_hypotheses_alone():
-    """Fitted after friction, the point of application can only lower the residual; a hypothesis without
-    penetrating points (free) has no support and keeps its residual."""
-    inst, robot, sliding = _drag_over_the_rim()
-    contact = build_contact_model(inst.workcell.held, inst.workcell.env, EstimatorConfig())
-    ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
-    m, _ = sliding[len(sliding) // 2]
-    X = np.stack([np.zeros(41), np.zeros(41), np.linspace(-0.2e-3, 0.2e-3, 41)], axis=1)
-    res = ev.query(X, m.q)
-    fixed = TactileLikelihood(ev, mu=0.3).residual(X, m)[0]
-    fitted = TactileLikelihood(ev, mu=0.3, support_fit=2.0).residual(X, m)[0]
-    # The joint fit (support and friction) reaches at least friction's own minimum, to the descent's tolerance.
-    assert np.all(np.linalg.norm(fitted, axis=1) <= np.linalg.norm(fixed, axis=1) + 1e-3)
-    free = res.distance < 0
-    assert free.sum() > 5 and (~free).sum() > 5
-    assert np.all(res.support[free] == 0)
-    np.testing.assert_allclose(fitted[free], fixed[free])
-    assert np.median(np.linalg.norm(fitted[~free], axis=1)) < np.median(np.linalg.norm(fixed[~free], axis=1))
-    # Torques that pull instead of press: the free magnitude (sigma_f) clips at zero force, which moves nothing.
-    from dataclasses import replace as dc_replace
-
-    pulled = dc_replace(m, tau_ext=-np.asarray(m.tau_ext))
-    ll = TactileLikelihood(ev, mu=0.3, sigma_f=5.0, support_fit=2.0).log_likelihood(X, pulled)
-    assert np.all(np.isfinite(ll))
 
 
 def _stand_on_one_wall(x=-0.008):
@@ -388,40 +210,3 @@ def test_a_round_peg_rocked_on_the_face_shows_the_side_of_the_hole():
     assert abs(moment[-2e-3]) > 5 * abs(moment[2e-3])
     assert margin[0.0] < 0  # upright: the far hole explains the torques better
     assert margin[-2e-3] > 1.0
-
-
-def test_a_face_held_up_anywhere_in_its_hull_leaves_an_upright_peg_unbiased():
-    """Oracle: MuJoCo. The round peg upright and flat on the face 20 mm beside the hole carries no moment (see
-    above). With the force at the crescent's pressure centre the hole 40 mm farther explains that better than
-    the truth; with the force anywhere within the hull of the penetrating points (`support_fit="hull"`, the
-    force's magnitude and point fitted together) the truth explains it as well as any hole whose crescent
-    reaches under D, and a hole 10 mm nearer, whose crescent does not, loses."""
-    inst, robot, s = _press_upright("round-peg-1mm", -0.020, 0.004)
-    assert len(s) > 30, "the peg did not stand on the face"
-    margin = {}
-    for sf in (None, "hull"):
-        cfg = EstimatorConfig(contact_application="pressure", support_fit=sf)
-        contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
-        ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
-        lik = TactileLikelihood(ev, sigma_tau=1.0, mu=0.3, sigma_f=20.0, support_fit=sf)
-        z = np.linspace(-0.1e-3, 0.2e-3, 31)
-
-        def best(x):
-            X = np.stack([np.full(len(z), x), np.zeros(len(z)), z], axis=1)
-            return np.array([np.max(lik.log_likelihood(X, m)) for m, _ in s])
-
-        truth = best(0.0)
-        margin[sf] = {x: float(np.sum(truth - best(x))) for x in (-0.010, 0.040)}
-        if sf == "hull":  # the truth's torques explained to a few hundredths of a newton-metre
-            assert np.median([np.min(np.linalg.norm(lik.residual(X, m)[0], axis=1)) for m, _ in s[::10]
-                              for X in [np.stack([np.zeros(31), np.zeros(31), z], axis=1)]]) < 0.1
-    # Measured (60 samples): pressure centre -1.65 nats against the far hole; hull -0.00, and +0.34 against the
-    # near one.
-    assert margin[None][0.040] < -1.0
-    assert margin["hull"][0.040] > -0.2
-    assert margin["hull"][-0.010] > 0.15
-    for bad in ("hul", True, -1.0):
-        with pytest.raises(ConfigError, match="support_fit"):
-            EstimatorConfig(support_fit=bad)
-        with pytest.raises(ConfigError, match="support_fit"):
-            TactileLikelihood(ev, support_fit=bad)

@@ -153,48 +153,10 @@ def first_bad_pose(H, tol):
 
 
 @njit(fastmath=True, cache=True)
-def _hull_support(hull, dirs, ux, uy, uz, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max, leaf_start, points, phi):
-    """hull (M,): h_m = max over the penetrating points p (phi > 0) of (p - Q) . (c_m e1 + s_m e2), with
-    (c_m, s_m) = dirs[m] and (e1, e2) `tactile.tangent_basis` of the force direction u: the support function of
-    the region that holds D up, in the plane across the force. The polygon {t : t . d_m <= h_m} contains that
-    region's projection and, for 16 directions evenly spread, lies within 2 % of its hull. M = 0: nothing to do."""
-    n_dir = hull.shape[0]
-    if n_dir == 0:
-        return
-    if abs(ux) < 0.9:  # the helper axis of `tangent_basis`: x, else y
-        e1x, e1y, e1z = 0.0, uz, -uy  # u x (1, 0, 0)
-    else:
-        e1x, e1y, e1z = -uz, 0.0, ux  # u x (0, 1, 0)
-    n1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
-    e1x, e1y, e1z = e1x / n1, e1y / n1, e1z / n1
-    e2x, e2y, e2z = uy * e1z - uz * e1y, uz * e1x - ux * e1z, ux * e1y - uy * e1x
-    for m in range(n_dir):
-        hull[m] = -np.inf
-    for v_i in range(n_vis):
-        k = visited[v_i]
-        for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
-            if leaf_max[leaf] > 0.0:
-                for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
-                    if phi[j] > 0.0:
-                        dx, dy, dz = points[j, 0] - qx, points[j, 1] - qy, points[j, 2] - qz
-                        t1 = dx * e1x + dy * e1y + dz * e1z
-                        t2 = dx * e2x + dy * e2y + dz * e2z
-                        for m in range(n_dir):
-                            hull[m] = max(hull[m], t1 * dirs[m, 0] + t2 * dirs[m, 1])
-    for m in range(n_dir):
-        if hull[m] == -np.inf:  # no point penetrates (cannot happen with dmax > 0): Q alone
-            hull[m] = 0.0
-
-
-@njit(fastmath=True, cache=True)
 def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max,
-               phi, support, hull_dirs, hull):
+               phi):
     """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
-    support (6,): written with the penetration-weighted covariance (xx, xy, xz, yy, yz, zz, m^2 in D) of the
-    penetrating points about their pressure centre, the spread of the region that holds D up (zero when free).
-    hull (M,): written with the support function of the penetrating points about Q in the plane across the
-    force (`_hull_support`; M = 0: not computed).
 
     Q is the deepest point, or with `pressure` (in contact) the penetration-weighted centroid of the
     penetrating points: every point with phi >= 0 is looked up either way (see below), so both are exact.
@@ -209,10 +171,6 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     best skipped bound: an upper bound on the true one, below -cull_margin.
     """
     ih = 1.0 / h  # radii in voxels below
-    for c in range(6):
-        support[c] = 0.0
-    for c in range(hull.shape[0]):
-        hull[c] = 0.0
     a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
     s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
     n_cl = cl_c.shape[0]
@@ -238,12 +196,6 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     cy = 0.0
     cz = 0.0
     sw = 0.0
-    sxx = 0.0  # ... and of their products, for the support's covariance
-    sxy = 0.0
-    sxz = 0.0
-    syy = 0.0
-    syz = 0.0
-    szz = 0.0
     skipped = -np.inf
     n_eval = 0
     n_vis = 0
@@ -303,26 +255,12 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
                 cy += w * y
                 cz += w * z
                 sw += w
-                sxx += w * x * x
-                sxy += w * x * y
-                sxz += w * x * z
-                syy += w * y * y
-                syz += w * y * z
-                szz += w * z * z
             leaf_max[leaf] = m
             dmax = max(dmax, m)
             n_eval += leaf_start[leaf + 1] - leaf_start[leaf]
 
     if n_eval == 0:  # every leaf culled: all points farther than the margin
         return skipped, 0.0, 0.0, 0.0, cl_c[k_best, 0], cl_c[k_best, 1], cl_c[k_best, 2], 0
-    if dmax > 0.0 and sw > 0.0:
-        mx, my, mz = cx / sw, cy / sw, cz / sw
-        support[0] = max(sxx / sw - mx * mx, 0.0)
-        support[1] = sxy / sw - mx * my
-        support[2] = sxz / sw - mx * mz
-        support[3] = max(syy / sw - my * my, 0.0)
-        support[4] = syz / sw - my * mz
-        support[5] = max(szz / sw - mz * mz, 0.0)
     if pressure and dmax > 0.0 and sw > 0.0:
         qx = cx / sw
         qy = cy / sw
@@ -330,8 +268,6 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm == 0.0:
             return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
-        _hull_support(hull, hull_dirs, fx / norm, fy / norm, fz / norm, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max,
-                      leaf_start, points, phi)
         s = stiffness * dmax / norm
         return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
@@ -359,8 +295,6 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
     if norm == 0.0:  # the normals cancel exactly (a part squeezed symmetrically): no net direction
         return dmax, 0.0, 0.0, 0.0, qx, qy, qz, n_eval
-    _hull_support(hull, hull_dirs, fx / norm, fy / norm, fz / norm, qx, qy, qz, visited, n_vis, cl_leaf, leaf_max,
-                  leaf_start, points, phi)
     s = stiffness * dmax / norm  # |f| = k_C * d (eq. 3.18)
     return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
@@ -368,7 +302,7 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
 @njit(fastmath=True, cache=True)
 def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support, hull_dirs, hull):
+                 state, evaluated):
     cl_bound = np.empty(cl_c.shape[0])
     visited = np.empty(cl_c.shape[0], np.int64)
     leaf_max = np.empty(leaf_c.shape[0])
@@ -377,8 +311,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
     for i in range(lo, hi):
         d, fx, fy, fz, qx, qy, qz, ne = _query_one(
             H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi,
-            support[i], hull_dirs, hull[i])
+            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi)
         dist[i] = d
         state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
@@ -395,7 +328,7 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
 
 @njit(fastmath=True, cache=True)
 def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, hull_dirs):
+                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t):
     """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
     n = H.shape[0]
     dist = np.empty(n)
@@ -403,17 +336,15 @@ def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, l
     deepest = np.empty((n, 3))
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
-    support = np.empty((n, 6))
-    hull = np.empty((n, hull_dirs.shape[0]))
     _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support, hull_dirs, hull)
-    return dist, wrench, deepest, state, evaluated, support, hull
+                 state, evaluated)
+    return dist, wrench, deepest, state, evaluated
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, hull_dirs, n_chunks):
+          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, n_chunks):
     """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
 
     grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
@@ -426,10 +357,7 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     its own scratch arrays. Returns dist (N,), wrench (N, 6) linear-first
     (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
     here rather than in numpy, where two `where` passes cost more than the
-    rest of the wrapper), evaluated (N,) int32 (points looked up), support (N, 6) the covariance of the
-    penetrating points about their pressure centre (see `_query_one`). hull_dirs (M, 2): unit directions in the
-    plane across the force of the support function hull (N, M) of the penetrating points (`_hull_support`;
-    M = 0: none).
+    rest of the wrapper), evaluated (N,) int32 (points looked up).
     """
     n = H.shape[0]
     dist = np.empty(n)
@@ -437,14 +365,12 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     deepest = np.empty((n, 3))
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
-    support = np.empty((n, 6))
-    hull = np.empty((n, hull_dirs.shape[0]))
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
         _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
                      leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated, support, hull_dirs, hull)
-    return dist, wrench, deepest, state, evaluated, support, hull
+                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated)
+    return dist, wrench, deepest, state, evaluated
 
 
 # ---------------------------------------------------------------- state only (eq. 3.19), with early exit

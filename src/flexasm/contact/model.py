@@ -89,15 +89,6 @@ class ContactResult:
     state: np.ndarray
     deepest_point: np.ndarray
     evaluated: np.ndarray
-    # (N, 3, 3) m^2 in D: penetration-weighted covariance of the penetrating points about their pressure centre,
-    # the extent of the region that holds D up (zero when free). A face resting on a face is held anywhere in
-    # that region, which the likelihood's `support_fit` uses.
-    support: np.ndarray | None = None
-    # (N, M) m: the support function of the penetrating points about Q in the plane across the force, along
-    # the model's `hull_dirs` (M, 2) in `tactile.tangent_basis` of the force (zero when free); None unless the
-    # model was built with hull_directions > 0. The polygon {t : hull_dirs t <= h} holds every point where
-    # the contact's pressure may act (the likelihood's `support_fit = "hull"`).
-    hull: np.ndarray | None = None
 
 
 @contextlib.contextmanager
@@ -123,7 +114,7 @@ class ContactModel:
     def __init__(self, voxelmap_C: VoxelMap, pointshell_D: PointShell, stiffness: float = STIFFNESS_DEFAULT,
                  d_t: float = D_T_DEFAULT, cull_margin: float = CULL_MARGIN_DEFAULT,
                  deepest_tol: float = DEEPEST_TOL_DEFAULT, expected_clearance: float | None = None,
-                 num_threads: int | None = None, application: str = "deepest", hull_directions: int = 0):
+                 num_threads: int | None = None, application: str = "deepest"):
         if not isinstance(voxelmap_C, VoxelMap):
             raise ConfigError("voxelmap_C", type(voxelmap_C).__name__, "expected a VoxelMap")
         if not isinstance(pointshell_D, PointShell):
@@ -136,11 +127,7 @@ class ContactModel:
                 raise ConfigError(f"ContactModel.{name}", v, "must be a non-negative finite length in metres")
         if application not in APPLICATIONS:
             raise ConfigError("ContactModel.application", application, f"must be one of {', '.join(APPLICATIONS)}")
-        if not (isinstance(hull_directions, numbers.Integral) and (hull_directions == 0 or hull_directions >= 3)):
-            raise ConfigError("ContactModel.hull_directions", hull_directions, "must be 0 or an integer >= 3")
         self.application = application
-        a = 2.0 * np.pi * np.arange(hull_directions) / max(hull_directions, 1)
-        self.hull_dirs = np.ascontiguousarray(np.stack([np.cos(a), np.sin(a)], axis=1).reshape(-1, 2))
         self.voxelmap = voxelmap_C
         self.pointshell = pointshell_D
         self.stiffness = float(stiffness)
@@ -165,19 +152,15 @@ class ContactModel:
         args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.normals, ps.leaf_start,
                 ps.leaf_centres, ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres,
                 ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol,
-                self.application == "pressure", self.d_t, self.hull_dirs)
+                self.application == "pressure", self.d_t)
         if len(H) < _SERIAL_BELOW:
-            dist, wrench, deepest, state, evaluated, s6, hull = kernels.query_serial(*args)
+            dist, wrench, deepest, state, evaluated = kernels.query_serial(*args)
         else:
             with threads(self.num_threads):
-                dist, wrench, deepest, state, evaluated, s6, hull = kernels.query(*args, 8 * numba.get_num_threads())
-        support = s6[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-        if not len(self.hull_dirs):
-            hull = None
+                dist, wrench, deepest, state, evaluated = kernels.query(*args, 8 * numba.get_num_threads())
         if single:
-            return ContactResult(dist[0], wrench[0], state[0], deepest[0], evaluated[0], support[0],
-                                 None if hull is None else hull[0])
-        return ContactResult(dist, wrench, state, deepest, evaluated, support, hull)
+            return ContactResult(dist[0], wrench[0], state[0], deepest[0], evaluated[0])
+        return ContactResult(dist, wrench, state, deepest, evaluated)
 
     def classify(self, H_CD) -> np.ndarray:
         """The state (eq. 3.19) of poses H_CD (N, 4, 4) or (4, 4): `query(H_CD).state`, decided with early exit.

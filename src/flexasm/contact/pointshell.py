@@ -91,22 +91,17 @@ class PointShell:
 
     @classmethod
     def from_part(cls, part, spacing: float = DEFAULT_SPACING, leaf_size: int = DEFAULT_LEAF_SIZE,
-                  cluster_size: int = DEFAULT_CLUSTER_SIZE, seed: int = 0,
-                  edge_spacing: float | None = None) -> "PointShell":
+                  cluster_size: int = DEFAULT_CLUSTER_SIZE, seed: int = 0) -> "PointShell":
         """The point shell of `part.mesh` in the part frame (D for a peg)."""
-        return cls.from_mesh(part.mesh, spacing, leaf_size, cluster_size, seed, edge_spacing=edge_spacing)
+        return cls.from_mesh(part.mesh, spacing, leaf_size, cluster_size, seed)
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, spacing: float = DEFAULT_SPACING, leaf_size: int = DEFAULT_LEAF_SIZE,
-                  cluster_size: int = DEFAULT_CLUSTER_SIZE, seed: int = 0, allow_open: bool = False,
-                  edge_spacing: float | None = None) -> "PointShell":
+                  cluster_size: int = DEFAULT_CLUSTER_SIZE, seed: int = 0, allow_open: bool = False) -> "PointShell":
         """Sample a mesh's surface (see the module doc). allow_open: accept a mesh not watertight after repair
-        (logged warning; its face normals are used as they are). edge_spacing: also points every
-        edge_spacing along the mesh's sharp edges (`_edge_points`); None: the surface sampling alone."""
+        (logged warning; its face normals are used as they are)."""
         if not (spacing > 0 and math.isfinite(spacing)):
             raise ConfigError("PointShell.spacing", spacing, "must be a positive length in metres")
-        if edge_spacing is not None and not (edge_spacing > 0 and math.isfinite(edge_spacing)):
-            raise ConfigError("PointShell.edge_spacing", edge_spacing, "must be null or a positive length in metres")
         for name, v in (("leaf_size", leaf_size), ("cluster_size", cluster_size)):
             if not (int(v) == v and v >= 1):
                 raise ConfigError(f"PointShell.{name}", v, "must be a positive integer")
@@ -120,9 +115,6 @@ class PointShell:
             log.warning("%s; sampling the point shell anyway (allow_open)", exc)
         rng = np.random.default_rng(seed)
         points, normals = _sample(mesh, spacing, rng)
-        if edge_spacing is not None:
-            pe, ne = _edge_points(mesh, edge_spacing)
-            points, normals = np.concatenate([points, pe]), np.concatenate([normals, ne])
         leaves = _kmeans_groups(points, int(leaf_size), rng)  # lists of point indices
         leaf_centres = np.array([points[g].mean(axis=0) for g in leaves])
         groups = _kmeans_groups(leaf_centres, max(1, int(cluster_size) // int(leaf_size)), rng, split=False)
@@ -162,33 +154,6 @@ def _sample(mesh: trimesh.Trimesh, spacing: float, rng: np.random.Generator) -> 
         radius *= math.sqrt(ratio)  # count ~ 1 / r^2
     normals = np.asarray(mesh.face_normals, dtype=np.float64)[face[keep]]
     return cand[keep], normals
-
-
-SHARP_EDGE_DEG = 30.0  # dihedral angle above which an edge is sampled by `_edge_points`
-
-
-def _edge_points(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points every `spacing` along the mesh's sharp edges (faces meeting at more than SHARP_EDGE_DEG), with
-    the normalised sum of the two faces' normals. An edge-on-edge contact (a chamfer's rim on a wall's top
-    edge) touches the surface sampling only where a point happens to lie: on the square peg at 3 mm
-    spacing, the surface sampling alone leaves a 0.40 mm gap where the simulator has the parts in contact
-    with 55 N."""
-    angles = np.rad2deg(np.asarray(mesh.face_adjacency_angles))
-    sharp = angles > SHARP_EDGE_DEG
-    edges = np.asarray(mesh.face_adjacency_edges)[sharp]
-    faces = np.asarray(mesh.face_adjacency)[sharp]
-    fn = np.asarray(mesh.face_normals)
-    pts, nrm = [], []
-    for (a, b), (f0, f1) in zip(edges, faces):
-        p0, p1 = mesh.vertices[a], mesh.vertices[b]
-        k = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / spacing)))
-        s = (np.arange(k) + 0.5) / k  # segment midpoints: shared vertices are not sampled twice
-        pts.append(p0 + s[:, None] * (p1 - p0))
-        n = fn[f0] + fn[f1]
-        nrm.append(np.repeat((n / np.linalg.norm(n))[None], k, axis=0))
-    if not pts:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    return np.concatenate(pts), np.concatenate(nrm)
 
 
 def _kmeans_groups(x: np.ndarray, size: int, rng: np.random.Generator, split: bool = True) -> list[np.ndarray]:

@@ -20,7 +20,7 @@ from flexasm.estimation.propagation import (BridgeTest, Chain, ConstantVelocity,
                                            PureDiffusion)
 from flexasm.estimation.state_space import ConstantVelocityState, PoseState, PositionState
 from flexasm.estimation.tactile import (BoxSupport, ContactEvaluator, ExcludedRegions, ProductLikelihood,
-                                       TactileLikelihood, _valid_support_fit)
+                                       TactileLikelihood)
 from flexasm.geometry.parts import Part, get_part
 from flexasm.robot.kinematics import RobotModel, iiwa14_path
 
@@ -45,11 +45,6 @@ class EstimatorConfig:
     # frictionless model.
     mu: float = 0.0
     sigma_f: float | None = None  # N, `TactileLikelihood.sigma_f`; None: the papers' force k_C d
-    torque_correlation_s: float | None = None  # s, `TactileLikelihood.correlation_s`; None: the papers' model
-    # Standard deviations of the penetrating points' spread within which the contact force may act, or "hull":
-    # anywhere within their hull (`TactileLikelihood.support_fit`, not in the papers); None: at the contact
-    # model's point (the papers).
-    support_fit: float | str | None = None
     # Project particles in contact onto the penetration that carries the measured force
     # (`propagation.ForceProjection`, not in the papers); False: the papers' propagation.
     force_projection: bool = False
@@ -87,9 +82,6 @@ class EstimatorConfig:
     contact_application: Literal["deepest", "pressure"] = "deepest"
     voxel_size: float = 1.0e-3  # m (Publication 2)
     point_spacing: float | None = None  # m; None: the contact model's default for the part
-    # m: also points this far apart along the held part's sharp edges (`PointShell.from_mesh`); None: the
-    # papers' surface sampling alone
-    edge_spacing: float | None = None
     init: Literal["uniform", "gaussian"] = "uniform"  # initial distribution (Pub. 5 Table I uses both)
     init_half_width: tuple[float, ...] = (10e-3, 10e-3, 10e-3)  # m: a 20 mm cube (uniform); sigma (gaussian)
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
@@ -118,7 +110,7 @@ class EstimatorConfig:
             raise ConfigError("N", self.n, "must be >= 1")
         check_positive(self, "sigma_p", "sigma_g", "sigma_b", "sigma_tau", "sigma_d", "d_t", "stiffness", "voxel_size")
         check_nonnegative(self, "mu", problem="must be a finite number >= 0 (the Coulomb coefficient of the parts)")
-        check_optional_positive(self, "point_spacing", "edge_spacing", quantity="length", unit="m")
+        check_optional_positive(self, "point_spacing", quantity="length", unit="m")
         check_in(self, "contact_application", ("deepest", "pressure"))
         check_in(self, "point_estimate", ("mean", "mode"))
         check_positive(self, "mode_radius", quantity="length", unit="m")
@@ -133,10 +125,6 @@ class EstimatorConfig:
             raise ConfigError("ess_floor", self.ess_floor, "must be null or lie in (0, 1)")
         check_fraction(self, "reset_share")
         check_optional_positive(self, "sigma_f", quantity="force", unit="N")
-        if not _valid_support_fit(self.support_fit):
-            raise ConfigError("support_fit", self.support_fit,
-                              "must be null, 'hull' or a finite number > 0 (standard deviations)")
-        check_optional_positive(self, "torque_correlation_s", problem="must be null or a time > 0 in s")
         if self.l_max < 0:
             raise ConfigError("l_max", self.l_max, "must be >= 0")
         check_in(self, "init", ("uniform", "gaussian"))
@@ -198,19 +186,12 @@ def _part_from_generator(generator: str, role: str) -> Part:
     return get_part(name.strip(), **params)
 
 
-# Directions of the support function with `support_fit: hull`: the polygon lies within 1/cos(pi/16) - 1 = 2 %
-# of the region's hull.
-HULL_DIRECTIONS = 16
-
-
 def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     from flexasm.contact import ContactModel, PointShell, VoxelMap
 
     vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
-    ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}),
-                              edge_spacing=cfg.edge_spacing)
-    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application,
-                        hull_directions=HULL_DIRECTIONS if cfg.support_fit == "hull" else 0)
+    ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}))
+    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application)
 
 
 def draw_prior(cfg: EstimatorConfig, n: int, rng: np.random.Generator, centre=None) -> np.ndarray:
@@ -262,8 +243,7 @@ class Estimator:
                                            stop_rate=cfg.stop_rate, start_rate=cfg.start_rate,
                                            max_speed=cfg.max_speed), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f, cfg.torque_correlation_s,
-                                cfg.support_fit)
+        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")
