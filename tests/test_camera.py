@@ -147,47 +147,6 @@ def test_an_image_without_a_detection_is_negative_information():
     assert np.all(rule.log_likelihood(X, near) == 0.0)
 
 
-def test_polygon_distance_of_a_square():
-    """Oracle: the unit square's signed distance, by hand."""
-    from flexasm.estimation.camera import convex_polygon, polygon_distance
-
-    sq = convex_polygon(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]]))
-    assert len(sq) == 4
-    p = np.array([[0.5, 0.5], [0.5, 0.9], [2.0, 0.5], [2.0, 2.0], [-0.3, 0.2]])
-    assert polygon_distance(sq, p) == pytest.approx([-0.5, -0.1, 1.0, np.sqrt(2.0), 0.3])
-
-
-def test_silhouette_hides_an_opening_its_image_touches():
-    """A camera straight above: a 20 mm cube held 100 mm above the table hides an opening below it, and
-    one whose centre lies just outside the cube's image while its rim reaches under it; an opening farther
-    away is seen. With the silhouette as the negative information's rule, only a seen opening is lowered."""
-    from flexasm.estimation.camera import Silhouette, VisualLikelihood
-    from flexasm.estimation.state_space import PositionState
-    from flexasm.estimation.tactile import ContactEvaluator
-    from flexasm.robot.interface import Measurement
-    from flexasm.robot.kinematics import RobotModel
-
-    robot = RobotModel.iiwa14()
-    H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
-    q = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 1.2, 0.0])
-    H_BD = robot.fk(q, H_AD)
-    cube = np.array([[x, y, z] for x in (-0.01, 0.01) for y in (-0.01, 0.01) for z in (0.0, 0.02)])
-    H_BCbar = se3.make_pose(np.eye(3), H_BD[:3, 3] - np.array([0.0, 0.0, 0.1]))
-    cam = PinholeCamera.from_fovy(_camera_pose(H_BD[:3, 3] + np.array([0.0, 0.0, 1.5])), 25.0, 1620, 1220)
-    sil = Silhouette.of_points(cube, feature_radius=0.02, column=0.0, margin_px=0.0)
-    # The cube's image seen from 1.4-1.5 m spans about +-10 mm x 1.5 / 1.4 at the table; an opening of
-    # 20 mm radius centred 25 mm beside it reaches 15 mm under it.
-    X = np.array([[0.0, 0.0, 0.0], [0.025, 0.0, 0.0], [0.08, 0.0, 0.0]])
-    p_B = (H_BCbar @ np.c_[X, np.ones(3)].T).T[:, :3]
-    assert sil.hidden(cam, H_BD, p_B).tolist() == [True, True, False]
-    point = Silhouette.of_points(cube, feature_radius=0.0, column=0.0, margin_px=0.0)
-    assert point.hidden(cam, H_BD, p_B).tolist() == [True, False, False]
-    ev = ContactEvaluator(robot, H_AD, H_BCbar, PositionState(), contact=None)
-    miss = Measurement(0.0, q, np.zeros(7), np.zeros(7), (), frame_t=0.0)
-    ll = VisualLikelihood(cam, ev, p_miss=0.1, silhouette=sil).log_likelihood(X, miss)
-    assert ll.tolist() == pytest.approx([0.0, 0.0, np.log(0.1)])
-
-
 @pytest.mark.parametrize("share", [0.0, 0.1])
 def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
     """The whole cloud 60 mm off (as after a runaway): reweighting alone cannot bring it back; samples put
@@ -255,13 +214,10 @@ def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
     assert moved[True] > 1e-3 and moved[False] < 0.6e-3, moved
 
 
-def test_estimator_builds_the_silhouette_from_the_parts_and_the_stop_rate():
-    """`miss_rule: silhouette` takes the opening's radius from the hole's voxel map (39.55 mm nominal, within
-    the 1 mm voxel) and the held part's hull from its point shell; `stop_rate`, `start_rate` and `max_speed`
-    reach the propagation."""
+def test_estimator_passes_the_stop_and_start_rates_to_the_propagation():
+    """`stop_rate`, `start_rate` and `max_speed` reach the propagation."""
     from dataclasses import replace
 
-    from flexasm.estimation.camera import VisualLikelihood
     from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
     from flexasm.estimation.propagation import Chain, ConstantVelocity
     from flexasm.geometry import parts
@@ -272,17 +228,12 @@ def test_estimator_builds_the_silhouette_from_the_parts_and_the_stop_rate():
     H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
     cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
     cfg = EstimatorConfig(n=50, state="constant-velocity", init_half_width=(5e-3, 0, 5e-3, 0, 2e-3, 0),
-                          init_offset=(0,) * 6, p_miss=0.1, miss_rule="silhouette", stop_rate=0.2,
+                          init_offset=(0,) * 6, p_miss=0.1, stop_rate=0.2,
                           start_rate=0.5, max_speed=0.015)
     contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
                                                      init_offset=(0, 0, 0)))
     est = Estimator.create(robot, se3.make_pose(np.eye(3), np.zeros(3)), H_BCbar, contact, cfg,
                            np.random.default_rng(0), camera=cam)
-    vis = [f for f in est.filter.likelihood.factors if isinstance(f, VisualLikelihood)][0]
-    assert vis.silhouette.feature_radius == pytest.approx(0.0791 / 2, abs=1.0e-3)
-    hull = vis.silhouette.points_D
-    assert np.ptp(hull[:, 2]) == pytest.approx(0.100, abs=2e-3)  # the peg's length
-    assert np.max(np.linalg.norm(hull[:, :2], axis=1)) == pytest.approx(0.0789 / 2, abs=1e-3)
     stages = est.filter.propagation.stages if isinstance(est.filter.propagation, Chain) else ()
     cv = [s for s in stages if isinstance(s, ConstantVelocity)]
     assert cv and cv[0].stop_rate == 0.2 and (cv[0].start_rate, cv[0].max_speed) == (0.5, 0.015)

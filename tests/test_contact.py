@@ -411,6 +411,23 @@ def test_pressure_centre_of_a_face_half_over_an_edge(slab):
     assert free.state == ContactState.FREE and np.all(free.wrench_D == 0)  # free: as before
 
 
+def test_support_of_a_face_half_over_an_edge_is_the_overlap(slab):
+    """The 20 x 20 mm face pressed 0.5 mm onto the block with 15 of its 20 mm over it: the penetrating points
+    cover a 15 x 20 mm rectangle, whose covariance is diag(15^2, 20^2) / 12 mm^2 (a uniform rectangle); centred,
+    20^2 / 12 both ways; free, none. The same with either point of application."""
+    box = trimesh.creation.box((0.02, 0.02, 0.01), translation(0, 0, 0.005))
+    shell = PointShell.from_mesh(box, 1 * MM)
+    for application in ("deepest", "pressure"):
+        model = ContactModel(slab, shell, application=application)
+        S = model.query(translation(0.025, 0.0, -0.5 * MM)).support / MM**2
+        np.testing.assert_allclose(np.diag(S), [15**2 / 12, 20**2 / 12, 0.0], atol=2.0)
+        assert abs(S[0, 1]) < 1.0
+        S = model.query(translation(0.0, 0.0, -0.5 * MM)).support / MM**2
+        np.testing.assert_allclose(np.diag(S), [20**2 / 12, 20**2 / 12, 0.0], atol=2.0)
+        S = model.query(np.stack([translation(0.0, 0.0, 0.5 * MM), translation(0.025, 0.0, -0.5 * MM)])).support
+        assert np.all(S[0] == 0) and S[1, 0, 0] > 0
+
+
 def test_box_pressed_into_a_cylinder_side(cache_dir):
     """A box face 1 mm inside a vertical 30 mm-radius cylinder: d = 1 mm, force radial (+x)."""
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.04, sections=256, transform=translation(0, 0, -0.02))
@@ -555,5 +572,3 @@ def test_open_meshes_refused_or_repaired(tmp_path, caplog):
         vm = VoxelMap.from_mesh(holed, 1 * MM, cache=False)
     assert "repaired" in caplog.text and vm.watertight
     assert vm.distance(np.zeros((1, 3)))[0] == pytest.approx(0.01, abs=1e-6)
-
-

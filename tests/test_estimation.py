@@ -259,8 +259,8 @@ def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
             assert est.exclusions in est.filter.likelihood.factors
 
 
-def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
-    """Mirror-image contacts leave two modes; their mean lies where neither puts the hole."""
+def test_point_estimate_is_the_weighted_mean_and_the_pose_is_its():
+    """Mirror-image contacts leave two modes; the point the skills steer by is their weighted mean."""
     from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
@@ -269,14 +269,11 @@ def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
     H = se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06]))
     rng = np.random.default_rng(0)
     X = np.concatenate([rng.normal([0.0, 3e-3, 0.0], 0.3e-3, (120, 3)), rng.normal([0.0, -3e-3, 0.0], 0.3e-3, (80, 3))])
-    for point, expect_y in (("mean", 0.6e-3), ("mode", 3e-3)):
-        est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact,
-                               EstimatorConfig(n=200, point_estimate=point), np.random.default_rng(0))
-        est.filter.X = X.copy()
-        assert abs(est.point()[1] - expect_y) < 0.2e-3, point
-        assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
-    with pytest.raises(ConfigError, match="point_estimate"):
-        EstimatorConfig(point_estimate="median")
+    est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact, EstimatorConfig(n=200), np.random.default_rng(0))
+    est.filter.X = X.copy()
+    assert abs(est.point()[1] - 0.6e-3) < 0.2e-3
+    np.testing.assert_array_equal(est.point(), est.mean())
+    assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
 
 
 def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force_explains():

@@ -155,8 +155,10 @@ def first_bad_pose(H, tol):
 @njit(fastmath=True, cache=True)
 def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max,
-               phi):
+               phi, support):
     """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
+    support (6,): written with the penetration-weighted covariance (xx, xy, xz, yy, yz, zz, m^2 in D) of the
+    penetrating points about their pressure centre, the spread of the region that holds D up (zero when free).
 
     Q is the deepest point, or with `pressure` (in contact) the penetration-weighted centroid of the
     penetrating points: every point with phi >= 0 is looked up either way (see below), so both are exact.
@@ -171,6 +173,8 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     best skipped bound: an upper bound on the true one, below -cull_margin.
     """
     ih = 1.0 / h  # radii in voxels below
+    for c in range(6):
+        support[c] = 0.0
     a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
     s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
     n_cl = cl_c.shape[0]
@@ -196,6 +200,12 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     cy = 0.0
     cz = 0.0
     sw = 0.0
+    sxx = 0.0  # ... and of their products, for the support's covariance
+    sxy = 0.0
+    sxz = 0.0
+    syy = 0.0
+    syz = 0.0
+    szz = 0.0
     skipped = -np.inf
     n_eval = 0
     n_vis = 0
@@ -255,12 +265,26 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
                 cy += w * y
                 cz += w * z
                 sw += w
+                sxx += w * x * x
+                sxy += w * x * y
+                sxz += w * x * z
+                syy += w * y * y
+                syz += w * y * z
+                szz += w * z * z
             leaf_max[leaf] = m
             dmax = max(dmax, m)
             n_eval += leaf_start[leaf + 1] - leaf_start[leaf]
 
     if n_eval == 0:  # every leaf culled: all points farther than the margin
         return skipped, 0.0, 0.0, 0.0, cl_c[k_best, 0], cl_c[k_best, 1], cl_c[k_best, 2], 0
+    if dmax > 0.0 and sw > 0.0:
+        mx, my, mz = cx / sw, cy / sw, cz / sw
+        support[0] = max(sxx / sw - mx * mx, 0.0)
+        support[1] = sxy / sw - mx * my
+        support[2] = sxz / sw - mx * mz
+        support[3] = max(syy / sw - my * my, 0.0)
+        support[4] = syz / sw - my * mz
+        support[5] = max(szz / sw - mz * mz, 0.0)
     if pressure and dmax > 0.0 and sw > 0.0:
         qx = cx / sw
         qy = cy / sw
@@ -302,7 +326,7 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
 @njit(fastmath=True, cache=True)
 def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated):
+                 state, evaluated, support):
     cl_bound = np.empty(cl_c.shape[0])
     visited = np.empty(cl_c.shape[0], np.int64)
     leaf_max = np.empty(leaf_c.shape[0])
@@ -311,7 +335,8 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
     for i in range(lo, hi):
         d, fx, fy, fz, qx, qy, qz, ne = _query_one(
             H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi)
+            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi,
+            support[i])
         dist[i] = d
         state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
@@ -336,10 +361,11 @@ def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, l
     deepest = np.empty((n, 3))
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
+    support = np.empty((n, 6))
     _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
                  cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated)
-    return dist, wrench, deepest, state, evaluated
+                 state, evaluated, support)
+    return dist, wrench, deepest, state, evaluated, support
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -357,7 +383,8 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     its own scratch arrays. Returns dist (N,), wrench (N, 6) linear-first
     (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
     here rather than in numpy, where two `where` passes cost more than the
-    rest of the wrapper), evaluated (N,) int32 (points looked up).
+    rest of the wrapper), evaluated (N,) int32 (points looked up), support (N, 6) the covariance of the
+    penetrating points about their pressure centre (see `_query_one`).
     """
     n = H.shape[0]
     dist = np.empty(n)
@@ -365,12 +392,13 @@ def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, 
     deepest = np.empty((n, 3))
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
+    support = np.empty((n, 6))
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
         _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
                      leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated)
-    return dist, wrench, deepest, state, evaluated
+                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated, support)
+    return dist, wrench, deepest, state, evaluated, support
 
 
 # ---------------------------------------------------------------- state only (eq. 3.19), with early exit

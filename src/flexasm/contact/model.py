@@ -89,6 +89,9 @@ class ContactResult:
     state: np.ndarray
     deepest_point: np.ndarray
     evaluated: np.ndarray
+    # (N, 3, 3) m^2 in D: penetration-weighted covariance of the penetrating points about their pressure centre,
+    # the extent of the region that holds D up (zero when free).
+    support: np.ndarray | None = None
 
 
 @contextlib.contextmanager
@@ -154,13 +157,14 @@ class ContactModel:
                 ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol,
                 self.application == "pressure", self.d_t)
         if len(H) < _SERIAL_BELOW:
-            dist, wrench, deepest, state, evaluated = kernels.query_serial(*args)
+            dist, wrench, deepest, state, evaluated, s6 = kernels.query_serial(*args)
         else:
             with threads(self.num_threads):
-                dist, wrench, deepest, state, evaluated = kernels.query(*args, 8 * numba.get_num_threads())
+                dist, wrench, deepest, state, evaluated, s6 = kernels.query(*args, 8 * numba.get_num_threads())
+        support = s6[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
         if single:
-            return ContactResult(dist[0], wrench[0], state[0], deepest[0], evaluated[0])
-        return ContactResult(dist, wrench, state, deepest, evaluated)
+            return ContactResult(dist[0], wrench[0], state[0], deepest[0], evaluated[0], support[0])
+        return ContactResult(dist, wrench, state, deepest, evaluated, support)
 
     def classify(self, H_CD) -> np.ndarray:
         """The state (eq. 3.19) of poses H_CD (N, 4, 4) or (4, 4): `query(H_CD).state`, decided with early exit.

@@ -14,6 +14,10 @@ from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.robot.interface import Measurement
 
+# px: for the negative information of an image without a detection, the disc about D's projection within which
+# the held part and the arm may hide the hole; twice Publication 4's occlusion radius of 100 px (Sec. 6.2).
+MISS_PX = 200.0
+
 
 @dataclass(frozen=True)
 class PinholeCamera:
@@ -67,66 +71,6 @@ class PinholeCamera:
         return self.H_BV[:3, 3].copy(), d_B / np.linalg.norm(d_B, axis=1, keepdims=True)
 
 
-def convex_polygon(uv: np.ndarray) -> np.ndarray:
-    """Counter-clockwise (in pixel coordinates) convex hull (M, 2) of the finite points of uv (N, 2)."""
-    import cv2
-
-    pts = uv[np.all(np.isfinite(uv), axis=1)].astype(np.float32)
-    if len(pts) < 3:
-        return pts.astype(float)
-    return cv2.convexHull(pts, clockwise=False)[:, 0, :].astype(float)
-
-
-def polygon_distance(poly: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Signed distances (N,) of points p (N, 2) to the convex polygon poly (M, 2): positive outside, negative
-    inside (minus the distance to the nearest edge)."""
-    a = poly
-    b = np.roll(poly, -1, axis=0)
-    ab = b - a  # (M, 2)
-    ap = p[:, None, :] - a[None]  # (N, M, 2)
-    t = np.clip(np.einsum("nmk,mk->nm", ap, ab) / np.maximum(np.einsum("mk,mk->m", ab, ab), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(ap - t[..., None] * ab[None], axis=2).min(axis=1)
-    cross = ab[None, :, 0] * ap[..., 1] - ab[None, :, 1] * ap[..., 0]  # (N, M): the side of each edge
-    inside = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
-    return np.where(inside, -d, d)
-
-
-@dataclass(frozen=True)
-class Silhouette:
-    """What the arm's side of the scene hides from the camera: the convex hull of the held part's points
-    projected, together with the same points lifted `column` along B's z (the gripper and the arm above the
-    part, which the camera sees above it). A feature of radius r is hidden when its image disc
-    (r f / depth) comes within `margin_px` of the hull: the detector then finds no whole opening (the
-    rendered detector loses the round hole when the peg's image touches its rim, the peg 60 mm beside it
-    and 100 mm above, well outside Publication 4's 100 px disc)."""
-
-    points_D: np.ndarray  # (K, 3) the held part's points in D (its convex hull's vertices suffice)
-    feature_radius: float  # m, the radius of the detected opening
-    column: float = 0.5  # m
-    margin_px: float = 10.0  # px
-
-    @classmethod
-    def of_points(cls, points_D: np.ndarray, feature_radius: float, **kw) -> "Silhouette":
-        from scipy.spatial import ConvexHull
-
-        pts = np.asarray(points_D, dtype=float)
-        return cls(pts[ConvexHull(pts).vertices], float(feature_radius), **kw)
-
-    def hidden(self, camera: PinholeCamera, H_BD: np.ndarray, p_B: np.ndarray) -> np.ndarray:
-        """(N,) True where a feature centred at p_B (N, 3) would be hidden (or cut) by the silhouette."""
-        q = self.points_D @ H_BD[:3, :3].T + H_BD[:3, 3]
-        poly = convex_polygon(camera.project(np.concatenate([q, q + np.array([0.0, 0.0, self.column])])))
-        uv = camera.project(p_B)
-        if len(poly) < 3:
-            return np.zeros(len(p_B), dtype=bool)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r_px = camera.fx * self.feature_radius / camera.depth(p_B)
-        ok = np.all(np.isfinite(uv), axis=1)
-        d = np.full(len(p_B), -np.inf)
-        d[ok] = polygon_distance(poly, uv[ok])
-        return d < r_px + self.margin_px
-
-
 @dataclass
 class VisualLikelihood:
     """N(y | project(p_C(x)), Sigma_v) for the hole centre C (eq. 8), with the occlusion rule of Sec. 6.2.
@@ -138,7 +82,7 @@ class VisualLikelihood:
     Negative information (flexasm's addition, `p_miss` not None): an image in which
     the detector found nothing (`Measurement.frame_t` set, no detection) says that
     the hole is not where it would have been seen. A particle whose hole centre
-    projects into the image farther than `miss_px` from D's projection (nearer,
+    projects into the image farther than `MISS_PX` from D's projection (nearer,
     the held part and the arm may hide it) gets likelihood `p_miss`, the
     detector's rate of missing a visible hole. Without it nothing but the contacts
     holds a moving-part estimate while the peg hides the hole (docs/decisions.md,
@@ -150,24 +94,18 @@ class VisualLikelihood:
     sigma_px: float = 10.0  # Publication 4 Table 1
     occlusion_px: float = 100.0  # Publication 4 Sec. 6.2
     p_miss: float | None = None  # None: no information from an image without a detection (the paper)
-    miss_px: float = 200.0  # px, twice the occlusion radius
     # "particle": the paper's rule, a particle near D's projection gets 1 even when the hole is seen far
     # from the peg; such particles are immune to the camera, and a cloud that moves along with the peg
     # cannot be corrected (docs/decisions.md, "Occlusion rule for detections"). "detection": the rule
     # decides whether the detection is trusted: one within occlusion_px of D's projection (the peg may cut
     # the hole) is ignored, any other weighs every particle (there is one hole, and it was seen there).
     occlusion_rule: str = "particle"
-    # Negative information: None, a particle farther than miss_px from D's projection counts as seen; a
-    # `Silhouette`, one whose opening the held part's and the arm's image leaves whole counts as seen.
-    silhouette: Silhouette | None = None
 
     def __post_init__(self):
         if not self.sigma_px > 0 or not self.occlusion_px >= 0:
             raise ConfigError("sigma_px", self.sigma_px, "must be > 0 (and occlusion_px >= 0)")
         if self.p_miss is not None and not 0.0 < self.p_miss <= 1.0:
             raise ConfigError("p_miss", self.p_miss, "must be None or a probability in (0, 1]")
-        if not (np.isfinite(self.miss_px) and self.miss_px >= 0):
-            raise ConfigError("miss_px", self.miss_px, "must be a finite distance >= 0 in pixels")
         if self.occlusion_rule not in ("particle", "detection"):
             raise ConfigError("occlusion_rule", self.occlusion_rule, "must be 'particle' or 'detection'")
 
@@ -188,13 +126,7 @@ class VisualLikelihood:
             if self.p_miss is None or measurement.frame_t is None:
                 return np.zeros(len(X))
             uv, to_D = self._uv(X, measurement)
-            seen = np.all(np.isfinite(uv), axis=1) & self.camera.in_view(uv)
-            if self.silhouette is None:
-                seen &= to_D > self.miss_px
-            else:
-                ev = self.evaluator
-                H_BD = ev.robot.fk(measurement.q, ev.H_AD)
-                seen &= ~self.silhouette.hidden(self.camera, H_BD, self.hole_centres_B(X))
+            seen = np.all(np.isfinite(uv), axis=1) & self.camera.in_view(uv) & (to_D > MISS_PX)
             return np.where(seen, np.log(self.p_miss), 0.0)
         det = measurement.detections[-1]
         uv, to_D = self._uv(X, measurement)

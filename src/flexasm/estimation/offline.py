@@ -12,7 +12,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from flexasm.errors import (ConfigError, RecordingError, check_fraction, check_in, check_integer, check_nonnegative,
+from flexasm.errors import (ConfigError, RecordingError, check_fraction, check_in, check_nonnegative,
                             check_optional_positive, check_positive)
 from flexasm.estimation.filter import ParticleFilter
 from flexasm.estimation.initial import gaussian, uniform_box
@@ -64,11 +64,6 @@ class EstimatorConfig:
     # Negative visual information (`VisualLikelihood.p_miss`): None, the paper's rule (an image without a
     # detection tells nothing).
     p_miss: float | None = None
-    miss_px: float = 200.0  # px
-    # What counts as seen for the negative information: "disc", a hole centre farther than miss_px from D's
-    # projection; "silhouette", an opening that the image of the held part and the arm above it leaves
-    # whole (`camera.Silhouette`, from the contact model's point shell and opening).
-    miss_rule: Literal["disc", "silhouette"] = "disc"
     # With a camera: share of the particles put on the ray of a detection no particle explains
     # (`camera.SensorResetting`); 0: off (the paper).
     reset_share: float = 0.0
@@ -87,12 +82,6 @@ class EstimatorConfig:
     init_offset: tuple[float, ...] = (20e-3 / 3, 20e-3 / 3, 20e-3 / 3)  # m: mean shifted by a third of the side
     ess_threshold: float = 1.0  # resample every step
     ess_floor: float | None = None  # `ParticleFilter.ess_floor` (adaptive tempering); None: the papers' update
-    # The point estimate the skills steer by (`Estimator.point`): "mean", the papers' weighted mean; or
-    # "mode", the mean of the particles within mode_radius of the densest one, which for a cloud of
-    # several modes (a ring of hole positions around a peg resting on the face; mirror-image contacts)
-    # is one of them rather than a point between them that the contacts have excluded.
-    point_estimate: Literal["mean", "mode"] = "mean"
-    mode_radius: float = 2.0e-3  # m
     # A static state's posterior is zero outside its prior's support: the initial box (uniform) or 4 sigma
     # (Gaussian). Not in the papers, whose particles may leave it; False reproduces the papers' filter.
     prior_support: bool = True
@@ -112,10 +101,7 @@ class EstimatorConfig:
         check_nonnegative(self, "mu", problem="must be a finite number >= 0 (the Coulomb coefficient of the parts)")
         check_optional_positive(self, "point_spacing", quantity="length", unit="m")
         check_in(self, "contact_application", ("deepest", "pressure"))
-        check_in(self, "point_estimate", ("mean", "mode"))
-        check_positive(self, "mode_radius", quantity="length", unit="m")
         check_nonnegative(self, "support_margin", quantity="length", unit="m")
-        check_in(self, "miss_rule", ("disc", "silhouette"))
         check_in(self, "occlusion_rule", ("particle", "detection"), "must be 'particle' (Pub. 4) or 'detection'")
         check_nonnegative(self, "stop_rate", "start_rate", quantity="rate", unit="1/s")
         check_nonnegative(self, "max_speed", quantity="speed", unit="m/s")
@@ -264,17 +250,7 @@ class Estimator:
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
             from flexasm.estimation.camera import VisualLikelihood
 
-            silhouette = None
-            if cfg.miss_rule == "silhouette":
-                from flexasm.estimation.camera import Silhouette
-                from flexasm.contact.voxelmap import opening_radius
-
-                # The opening's narrowest radius 0.5 mm below the entrance, over eight directions.
-                r = min(opening_radius(contact.voxelmap.distance, (np.cos(a), np.sin(a)), depth=0.5e-3)
-                        for a in np.linspace(0.0, np.pi, 8, endpoint=False))
-                silhouette = Silhouette.of_points(contact.pointshell.points, r)
-            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.miss_px,
-                                   cfg.occlusion_rule, silhouette)
+            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.occlusion_rule)
             if cfg.reset_share > 0:
                 from flexasm.estimation.camera import SensorResetting
 
@@ -329,16 +305,8 @@ class Estimator:
         f.log_w = np.full(f.n, -np.log(f.n))
 
     def point(self) -> np.ndarray:
-        """The state the skills steer by: the weighted mean, or the mean of the densest mode
-        (`EstimatorConfig.point_estimate`)."""
-        if self.config.point_estimate == "mean":
-            return self.mean()
-        X, w, state = self.filter.X, self.filter.weights, self.evaluator.state
-        P = state.position(X)
-        near = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2) < self.config.mode_radius**2  # (N, N)
-        i = int(np.argmax(near @ w))  # the particle with the most weight within mode_radius
-        k = near[i]
-        return state.mean(X[k], w[k] / w[k].sum())
+        """The state the skills steer by: the weighted mean (`mean`)."""
+        return self.mean()
 
     def H_BC_hat(self) -> np.ndarray:
         """ESTIMATEPARTPOSE: the estimated pose of the environment part in B (of `point()`)."""
