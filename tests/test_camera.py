@@ -75,7 +75,8 @@ def test_constant_velocity_filter_with_vision_follows_a_carried_hole():
     peg far from the hole, the camera alone must carry the estimate along a hole moving at 2 mm/s."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import CameraDetection, Measurement
     from flexasm.robot.kinematics import RobotModel
@@ -153,7 +154,8 @@ def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
     on the ray of detections no particle explains do (sensor resetting)."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import CameraDetection, Measurement
     from flexasm.robot.kinematics import RobotModel
@@ -189,7 +191,8 @@ def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
     velocity and diffusion only; with touch the bridge test moves particles out of invalid poses."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import Measurement
     from flexasm.robot.kinematics import RobotModel
@@ -218,7 +221,8 @@ def test_estimator_passes_the_stop_and_start_rates_to_the_propagation():
     """`stop_rate`, `start_rate` and `max_speed` reach the propagation."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.propagation import Chain, ConstantVelocity
     from flexasm.geometry import parts
     from flexasm.robot.kinematics import RobotModel

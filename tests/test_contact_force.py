@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from flexasm.errors import ConfigError
-from flexasm.estimation.offline import EstimatorConfig, build_contact_model
+from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.estimator import build_contact_model
 from flexasm.estimation.propagation import ForceProjection, PureDiffusion
 from flexasm.estimation.state_space import PositionState
 from flexasm.estimation.tactile import ContactEvaluator, TactileLikelihood, cone_fit, tangent_basis

@@ -11,7 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from flexasm.errors import ConfigError, RecordingError
-from flexasm.estimation.offline import EstimatorConfig, run_offline
+from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.offline import run_offline
 from flexasm.experiments.narrow_passage import ground_truth_position
 from flexasm.robot.recording import Recording
 from flexasm.sim.run import run_scenario
@@ -184,7 +185,8 @@ def test_narrow_passage_offsets_lie_in_the_prior_box():
 
 def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
     """Without a bound a static estimate runs away by 161 mm on the profile grid (Gaussian prior)."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
@@ -204,7 +206,8 @@ def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
 def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
     """A retry forgets a wrong estimate in part: a static part's fresh particles come from its prior, a
     moving part's from the prior's shape around where it is now, moving as estimated."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
@@ -235,7 +238,8 @@ def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
 def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
     """A failed attempt says the hole is not (across its axis) where the skill aimed: those particles die,
     whatever their height; a moving part's estimator has no exclusions (its old positions say nothing)."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import ExcludedRegions
     from flexasm.estimation.state_space import PoseState
     from flexasm.geometry import parts, se3
@@ -261,7 +265,8 @@ def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
 
 def test_point_estimate_is_the_weighted_mean_and_the_pose_is_its():
     """Mirror-image contacts leave two modes; the point the skills steer by is their weighted mean."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
@@ -279,7 +284,8 @@ def test_point_estimate_is_the_weighted_mean_and_the_pose_is_its():
 def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force_explains():
     """A hypothesis explains a force f by a penetration |f| / k_C; the real parts do not interpenetrate.
     Oracle: the round peg at the goal on the hole's floor, the hole hypothesised 1 mm too high."""
-    from flexasm.estimation.offline import EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import build_contact_model
     from flexasm.estimation.state_space import PositionState
     from flexasm.estimation.tactile import ContactEvaluator, project_out_of_contact
     from flexasm.geometry import parts, se3
@@ -310,7 +316,7 @@ def test_support_margin_widens_the_prior_box_across_the_hole_axis_only():
     it in z is not; without a margin neither is."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, build_contact_model
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel

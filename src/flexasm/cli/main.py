@@ -148,7 +148,8 @@ def estimate(
     """Run the tactile particle filter over a recording (offline); ground truth only for the error."""
     import numpy as np
 
-    from flexasm.estimation.offline import EstimatorConfig, run_offline
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.offline import run_offline
     from flexasm.experiments.figures import sample_evolution
     from flexasm.experiments.narrow_passage import ground_truth_position
     from flexasm.robot.recording import Recording

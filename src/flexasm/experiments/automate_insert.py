@@ -51,7 +51,7 @@ import numpy as np
 from flexasm.contact import automate_report
 from flexasm.contact.voxelmap import cache_root
 from flexasm.errors import ConfigError, FlexasmError
-from flexasm.estimation.offline import build_contact_model
+from flexasm.estimation.estimator import build_contact_model
 from flexasm.geometry import parts, se3
 from flexasm.sim.scenarios import Scenario
 from flexasm.skills.insert import PUB5_ESTIMATOR, STRATEGIES, InsertConfig, InsertPart, Uncertainty

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flexasm.estimation.offline import POLICIES, Estimator, build_contact_model, parts_for, robot_model_for
+from flexasm.estimation.config import POLICIES
+from flexasm.estimation.estimator import Estimator, build_contact_model
+from flexasm.estimation.offline import parts_for, robot_model_for
 from flexasm.robot.recording import Recording
 
 

@@ -22,7 +22,9 @@ from typing import Callable
 import numpy as np
 
 from flexasm.errors import ConfigError
-from flexasm.estimation.offline import POLICIES, EstimatorConfig, build_contact_model, parts_for, run_offline
+from flexasm.estimation.config import POLICIES, EstimatorConfig
+from flexasm.estimation.estimator import build_contact_model
+from flexasm.estimation.offline import parts_for, run_offline
 from flexasm.geometry import se3
 from flexasm.robot.recording import Recording
 

@@ -21,7 +21,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from flexasm.errors import ConfigError, FlexasmError, InputFileError
-from flexasm.estimation.offline import EstimatorConfig
+from flexasm.estimation.config import EstimatorConfig
 from flexasm.geometry import parts, se3
 from flexasm.sim.insert_run import DEFAULT_UNCERTAINTY
 from flexasm.sim.scenarios import SCENARIOS, Scenario, get_scenario

@@ -9,7 +9,7 @@ import numpy as np
 
 from flexasm.errors import (ConfigError, check_fraction, check_in, check_integer, check_nonnegative,
                             check_optional_nonnegative, check_optional_positive, check_positive)
-from flexasm.estimation.offline import EstimatorConfig
+from flexasm.estimation.config import EstimatorConfig
 from flexasm.robot.interface import Oscillation
 
 Strategy = Literal["tilt-and-align", "locally-guided", "combined"]

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from flexasm.errors import ConfigError
-from flexasm.estimation.offline import Estimator, build_contact_model
+from flexasm.estimation.estimator import Estimator, build_contact_model
 from flexasm.geometry import se3
 from flexasm.geometry.parts import Part
 from flexasm.geometry.symmetry import is_axisymmetric

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flexasm.estimation.offline import Estimator
+from flexasm.estimation.estimator import Estimator
 from flexasm.geometry import se3
 from flexasm.geometry.symmetry import tilt_and_turn
 from flexasm.motion.adaptive import AdaptivePathExecutor, LocallyGuidedGenerator
