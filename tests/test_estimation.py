@@ -263,7 +263,7 @@ def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
             assert est.exclusions in est.filter.likelihood.factors
 
 
-def test_point_estimate_is_the_weighted_mean_and_the_pose_is_its():
+def test_the_point_the_skills_steer_by_is_the_weighted_mean_and_its_pose():
     """Mirror-image contacts leave two modes; the point the skills steer by is their weighted mean."""
     from flexasm.estimation.config import EstimatorConfig
     from flexasm.estimation.estimator import Estimator, build_contact_model
