@@ -11,7 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from flexasm.errors import ConfigError, RecordingError
-from flexasm.estimation.offline import EstimatorConfig, run_offline
+from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.offline import run_offline
 from flexasm.experiments.narrow_passage import ground_truth_position
 from flexasm.robot.recording import Recording
 from flexasm.experiments.scripted_run import run_scenario
@@ -69,10 +70,10 @@ def test_wrong_joint_count_is_refused(recording, tmp_path):
 
 
 @pytest.mark.parametrize("field, value", [("n", 0), ("sigma_tau", -1.0), ("sigma_b", 0.0), ("policy", "magic"),
-                                          ("ess_floor", 1.0), ("ess_floor", 0.0), ("sigma_v_period", -0.2),
-                                          ("stop_rate", -0.5), ("stop_rate", float("nan")),
-                                          ("start_rate", -0.1), ("max_speed", float("inf")),
-                                          ("miss_rule", "magic"), ("support_margin", -1e-3)])
+                                          ("ess_floor", 1.0), ("ess_floor", 0.0), ("stop_rate", -0.5),
+                                          ("stop_rate", float("nan")), ("start_rate", -0.1),
+                                          ("max_speed", float("inf")), ("occlusion_rule", "magic"),
+                                          ("support_margin", -1e-3)])
 def test_impossible_estimator_settings(field, value):
     with pytest.raises(ConfigError, match=field if field != "n" else "N"):
         EstimatorConfig(**{field: value})
@@ -184,7 +185,8 @@ def test_narrow_passage_offsets_lie_in_the_prior_box():
 
 def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
     """Without a bound a static estimate runs away by 161 mm on the profile grid (Gaussian prior)."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
@@ -204,7 +206,8 @@ def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
 def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
     """A retry forgets a wrong estimate in part: a static part's fresh particles come from its prior, a
     moving part's from the prior's shape around where it is now, moving as estimated."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
@@ -235,7 +238,8 @@ def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
 def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
     """A failed attempt says the hole is not (across its axis) where the skill aimed: those particles die,
     whatever their height; a moving part's estimator has no exclusions (its old positions say nothing)."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import ExcludedRegions
     from flexasm.estimation.state_space import PoseState
     from flexasm.geometry import parts, se3
@@ -259,9 +263,10 @@ def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
             assert est.exclusions in est.filter.likelihood.factors
 
 
-def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
-    """Mirror-image contacts leave two modes; their mean lies where neither puts the hole."""
-    from flexasm.estimation.offline import Estimator, EstimatorConfig, build_contact_model
+def test_the_point_the_skills_steer_by_is_the_weighted_mean_and_its_pose():
+    """Mirror-image contacts leave two modes; the point the skills steer by is their weighted mean."""
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
@@ -269,20 +274,18 @@ def test_mode_point_estimate_picks_a_mode_of_a_two_mode_cloud():
     H = se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06]))
     rng = np.random.default_rng(0)
     X = np.concatenate([rng.normal([0.0, 3e-3, 0.0], 0.3e-3, (120, 3)), rng.normal([0.0, -3e-3, 0.0], 0.3e-3, (80, 3))])
-    for point, expect_y in (("mean", 0.6e-3), ("mode", 3e-3)):
-        est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact,
-                               EstimatorConfig(n=200, point_estimate=point), np.random.default_rng(0))
-        est.filter.X = X.copy()
-        assert abs(est.point()[1] - expect_y) < 0.2e-3, point
-        assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
-    with pytest.raises(ConfigError, match="point_estimate"):
-        EstimatorConfig(point_estimate="median")
+    est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact, EstimatorConfig(n=200), np.random.default_rng(0))
+    est.filter.X = X.copy()
+    assert abs(est.point()[1] - 0.6e-3) < 0.2e-3
+    np.testing.assert_array_equal(est.point(), est.mean())
+    assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
 
 
 def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force_explains():
     """A hypothesis explains a force f by a penetration |f| / k_C; the real parts do not interpenetrate.
     Oracle: the round peg at the goal on the hole's floor, the hole hypothesised 1 mm too high."""
-    from flexasm.estimation.offline import EstimatorConfig, build_contact_model
+    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.estimator import build_contact_model
     from flexasm.estimation.state_space import PositionState
     from flexasm.estimation.tactile import ContactEvaluator, project_out_of_contact
     from flexasm.geometry import parts, se3
@@ -313,7 +316,7 @@ def test_support_margin_widens_the_prior_box_across_the_hole_axis_only():
     it in z is not; without a margin neither is."""
     from dataclasses import replace
 
-    from flexasm.estimation.offline import Estimator, build_contact_model
+    from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
