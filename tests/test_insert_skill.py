@@ -263,7 +263,8 @@ def test_a_stalled_insertion_is_retried_elsewhere():
     """The fixture lies 4 mm beyond what the program believes possible (+-1 mm), so the profile lands on
     the ridges and stalls. The skill lifts it, excludes the failed estimate's neighbourhood and tries
     again; when that stalls too it gives up with a reason (a typed failure, not a hang)."""
-    cfg = InsertConfig(strategy="tilt-and-align", retries=1, retry_after_s=4.0, no_progress_s=6.0, timeout_s=60.0)
+    cfg = InsertConfig(strategy="tilt-and-align", retry=Retry(retries=1, after_s=4.0), goal=Goal(no_progress_s=6.0),
+                       timeout_s=60.0)
     run, skill, truth = run_insertion("profile-fixture", (0.0, 4.0, 0.0), cfg,
                                       Uncertainty("uniform", (1e-3, 1e-3, 1e-3)), timing=TimingMode.LOCKSTEP)
     assert not run.success and run.outcome == SkillOutcome.NO_PROGRESS.value, run.reason
@@ -427,13 +428,14 @@ def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
 
     case = locally_guided_cases(which=("round",))[0]
     cfg, _ = case.settings()
+    c = cfg.control
     moved = {}
     for where, (x, z) in {"in the hole": (0.0, -0.040), "beside it": (0.020, -0.004)}.items():
         inst = get_scenario(case.scenario).build()
         robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(0))
 
         def go(H_BD, steps):
-            robot.command(ImpedanceCommand(H_BD=H_BD, stiffness=cfg.stiffness, oscillation=cfg.oscillation))
+            robot.command(ImpedanceCommand(H_BD=H_BD, stiffness=c.stiffness, oscillation=c.oscillation))
             for _ in range(steps):
                 m = robot.measure()
             return m
@@ -447,9 +449,9 @@ def test_the_check_by_feel_tells_a_peg_in_the_hole_from_one_beside_it(dwell):
         next_cmd = m.t
         while not check.done(m.t):
             if m.t >= next_cmd - 1e-9:
-                robot.command(ImpedanceCommand(H_BD=check.target(m.t, gt.H_BC), stiffness=cfg.stiffness,
-                                               oscillation=cfg.oscillation))
-                next_cmd += 1.0 / cfg.command_rate_hz
+                robot.command(ImpedanceCommand(H_BD=check.target(m.t, gt.H_BC), stiffness=c.stiffness,
+                                               oscillation=c.oscillation))
+                next_cmd += 1.0 / c.command_rate_hz
             m = robot.measure()
             check.observe(m.t, se3.inv(gt.H_BC) @ robot.latest_ground_truth.H_BD)
         moved[where] = (check.passed, check.moved)
