@@ -75,7 +75,7 @@ def test_constant_velocity_filter_with_vision_follows_a_carried_hole():
     peg far from the hole, the camera alone must carry the estimate along a hole moving at 2 mm/s."""
     from dataclasses import replace
 
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior, Touch
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import CameraDetection, Measurement
@@ -85,10 +85,11 @@ def test_constant_velocity_filter_with_vision_follows_a_carried_hole():
     held, env = parts.round_peg(), parts.round_hole()
     H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
     cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
-    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity", init_half_width=(5e-3, 5e-3, 2e-3),
-                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3)
-    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
-                                                     init_offset=(0, 0, 0)))
+    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity",
+                          prior=Prior(half_width=(5e-3, 5e-3, 2e-3), offset=(0.0, 0.0, 0.0)),
+                          touch=Touch(sigma_d=0.5e-3))
+    contact = build_contact_model(held, env, replace(cfg, state="position", prior=Prior(half_width=(1, 1, 1),
+                                                     offset=(0, 0, 0))))
     q = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])  # the peg well away from the hole: no contact
     H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
     rng = np.random.default_rng(0)
@@ -154,7 +155,7 @@ def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
     on the ray of detections no particle explains do (sensor resetting)."""
     from dataclasses import replace
 
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior, Touch, Vision
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import CameraDetection, Measurement
@@ -164,10 +165,12 @@ def test_sensor_resetting_brings_a_lost_estimate_back_to_the_seen_hole(share):
     held, env = parts.round_peg(), parts.round_hole()
     H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
     cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
-    cfg = EstimatorConfig(policy="bridge", n=200, state="constant-velocity", init_half_width=(10e-3, 10e-3, 5e-3),
-                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3, reset_share=share, occlusion_rule="detection")
-    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
-                                                     init_offset=(0, 0, 0)))
+    cfg = EstimatorConfig(policy="bridge", n=200, state="constant-velocity",
+                          prior=Prior(half_width=(10e-3, 10e-3, 5e-3), offset=(0.0, 0.0, 0.0)),
+                          touch=Touch(sigma_d=0.5e-3),
+                          vision=Vision(reset_share=share, occlusion_rule="detection"))
+    contact = build_contact_model(held, env, replace(cfg, state="position", prior=Prior(half_width=(1, 1, 1),
+                                                     offset=(0, 0, 0))))
     q = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])  # the peg away from the hole
     H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 0.1]))
     rng = np.random.default_rng(1)
@@ -191,7 +194,7 @@ def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
     velocity and diffusion only; with touch the bridge test moves particles out of invalid poses."""
     from dataclasses import replace
 
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior, Touch
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts
     from flexasm.robot.interface import Measurement
@@ -202,10 +205,11 @@ def test_vision_alone_does_not_move_particles_by_the_contact_geometry():
     q = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 1.2, 0.0])
     H_BCbar = robot.fk(q, np.eye(4)) @ se3.inv(env.frames["T"])  # the peg at the goal, in the hole
     cam = PinholeCamera.from_fovy(_camera_pose(H_BCbar[:3, 3] + np.array([0.0, 0.0, 1.5])), 25.0, 1620, 1220)
-    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity", init_half_width=(5e-3, 5e-3, 2e-3),
-                          init_offset=(0.0, 0.0, 0.0), sigma_d=0.5e-3)
-    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
-                                                     init_offset=(0, 0, 0)))
+    cfg = EstimatorConfig(policy="bridge", n=300, state="constant-velocity",
+                          prior=Prior(half_width=(5e-3, 5e-3, 2e-3), offset=(0.0, 0.0, 0.0)),
+                          touch=Touch(sigma_d=0.5e-3))
+    contact = build_contact_model(held, env, replace(cfg, state="position", prior=Prior(half_width=(1, 1, 1),
+                                                     offset=(0, 0, 0))))
     m = Measurement(0.0, q, np.zeros(7), np.zeros(7))
     moved = {}
     for tactile in (True, False):
@@ -221,7 +225,7 @@ def test_estimator_passes_the_stop_and_start_rates_to_the_propagation():
     """`stop_rate`, `start_rate` and `max_speed` reach the propagation."""
     from dataclasses import replace
 
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Motion, Prior, Vision
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.propagation import Chain, ConstantVelocity
     from flexasm.geometry import parts
@@ -231,11 +235,11 @@ def test_estimator_passes_the_stop_and_start_rates_to_the_propagation():
     held, env = parts.round_peg(), parts.round_hole()
     H_BCbar = se3.make_pose(np.eye(3), np.array([0.6, 0.0, 0.06]))
     cam = PinholeCamera.from_fovy(_camera_pose([0.6, 0.0, 1.56]), 25.0, 1620, 1220)
-    cfg = EstimatorConfig(n=50, state="constant-velocity", init_half_width=(5e-3, 0, 5e-3, 0, 2e-3, 0),
-                          init_offset=(0,) * 6, p_miss=0.1, stop_rate=0.2,
-                          start_rate=0.5, max_speed=0.015)
-    contact = build_contact_model(held, env, replace(cfg, state="position", init_half_width=(1, 1, 1),
-                                                     init_offset=(0, 0, 0)))
+    cfg = EstimatorConfig(n=50, state="constant-velocity", prior=Prior(half_width=(5e-3, 0, 5e-3, 0, 2e-3, 0),
+                          offset=(0,) * 6), vision=Vision(p_miss=0.1),
+                          motion=Motion(stop_rate=0.2, start_rate=0.5, max_speed=0.015))
+    contact = build_contact_model(held, env, replace(cfg, state="position", prior=Prior(half_width=(1, 1, 1),
+                                                     offset=(0, 0, 0))))
     est = Estimator.create(robot, se3.make_pose(np.eye(3), np.zeros(3)), H_BCbar, contact, cfg,
                            np.random.default_rng(0), camera=cam)
     stages = est.filter.propagation.stages if isinstance(est.filter.propagation, Chain) else ()

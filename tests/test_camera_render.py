@@ -318,7 +318,7 @@ def test_modality_comparison_repeats_the_moving_camera_rows_with_publication_4s_
         assert (paper.offset_mm, paper.seed, paper.speed) == (ours.offset_mm, ours.seed, ours.speed)
         assert ours.detector == "flexasm" and paper.detector == "publication-4"
         (ours_cfg, _), (paper_cfg, _) = ours.settings(), paper.settings()
-        assert ours_cfg.estimator.occlusion_px == 0.0 and paper_cfg.estimator.occlusion_px == 100.0
+        assert ours_cfg.estimator.vision.occlusion_px == 0.0 and paper_cfg.estimator.vision.occlusion_px == 100.0
         assert paper_cfg.estimator.tactile == ours_cfg.estimator.tactile == (mod == "both")
     assert not any("Publication 4's detector" in c.case and c.speed == 0 for c in cases)
     assert moving_hole_camera(detector="publication-4").track_s == 0.0 < moving_hole_camera().track_s

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from flexasm.errors import ConfigError
-from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.config import EstimatorConfig, Touch
 from flexasm.estimation.estimator import build_contact_model
 from flexasm.estimation.propagation import ForceProjection, PureDiffusion
 from flexasm.estimation.state_space import PositionState
@@ -43,7 +43,7 @@ def test_tangent_basis_is_orthonormal_and_perpendicular():
 @pytest.mark.parametrize("mu", [-0.1, float("nan")])
 def test_impossible_friction_coefficient(mu):
     with pytest.raises(ConfigError, match="mu"):
-        EstimatorConfig(mu=mu)
+        EstimatorConfig(touch=Touch(mu=mu))
 
 
 def _drag_over_the_rim():
@@ -162,7 +162,7 @@ def test_the_moment_of_a_profile_standing_on_one_wall_tells_which_wall():
     5 Nm by a hundredth of that (too little: at 5 Nm a run of that grid can hold the mirror image for 60 s)."""
     inst, robot, standing = _stand_on_one_wall()
     assert len(standing) > 30, "the profile did not stand on the wall"
-    cfg = EstimatorConfig(contact_application="pressure")
+    cfg = EstimatorConfig(touch=Touch(contact_application="pressure"))
     contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
     ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
     z = np.linspace(0.0, 0.3e-3, 31)  # raised 0..0.3 mm: the virtual contact needs a little penetration
@@ -196,7 +196,7 @@ def test_a_round_peg_rocked_on_the_face_shows_the_side_of_the_hole():
     for tilt in (0.0, -2e-3, 2e-3):
         inst, robot, s = _press_upright("round-peg-1mm", -0.020, 0.004, tilt_y=tilt)
         assert len(s) > 20, f"the peg did not stand on the face (tilt {tilt})"
-        cfg = EstimatorConfig(contact_application="pressure")
+        cfg = EstimatorConfig(touch=Touch(contact_application="pressure"))
         contact = build_contact_model(inst.workcell.held, inst.workcell.env, cfg)
         ev = ContactEvaluator(robot.wc.cfg.arm.robot_model(), robot.H_AD, inst.H_BCbar, PositionState(), contact)
         W = [np.linalg.lstsq(ev.body_jacobian(m.q).T, np.asarray(m.tau_ext, float), rcond=None)[0] for m, _ in s]

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from flexasm.errors import ConfigError, RecordingError
-from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.config import EstimatorConfig, Prior
 from flexasm.estimation.offline import run_offline
 from flexasm.experiments.narrow_passage import ground_truth_position
 from flexasm.robot.recording import Recording
@@ -75,8 +75,14 @@ def test_wrong_joint_count_is_refused(recording, tmp_path):
                                           ("max_speed", float("inf")), ("occlusion_rule", "magic"),
                                           ("support_margin", -1e-3)])
 def test_impossible_estimator_settings(field, value):
+    """Each impossible value is refused, named by its key in a file (`estimator.<group>.<key>`)."""
+    from flexasm.settings import from_file
+
+    config = EstimatorConfig()
+    group = next((g for g in ("search", "touch", "motion", "vision", "prior", "resampling")
+                  if hasattr(getattr(config, g), field)), None)
     with pytest.raises(ConfigError, match=field if field != "n" else "N"):
-        EstimatorConfig(**{field: value})
+        from_file(config, {group: {field: value}} if group else {field: value}, "estimator")
 
 
 def test_estimate_cli_json_and_figure(recording, tmp_path):
@@ -185,13 +191,13 @@ def test_narrow_passage_offsets_lie_in_the_prior_box():
 
 def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
     """Without a bound a static estimate runs away by 161 mm on the profile grid (Gaussian prior)."""
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
-    cfg = EstimatorConfig(n=50, init="gaussian", init_half_width=(2e-3, 2e-3, 1e-3), init_offset=(0.0, 0.0, 0.0))
+    cfg = EstimatorConfig(n=50, prior=Prior(kind="gaussian", half_width=(2e-3, 2e-3, 1e-3), offset=(0.0, 0.0, 0.0)))
     contact = build_contact_model(parts.round_peg(), parts.round_hole(), cfg)
     est = Estimator.create(RobotModel.iiwa14(), np.eye(4), se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06])),
                            contact, cfg, np.random.default_rng(0))
@@ -206,13 +212,13 @@ def test_gaussian_prior_of_a_static_part_has_a_4_sigma_support():
 def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
     """A retry forgets a wrong estimate in part: a static part's fresh particles come from its prior, a
     moving part's from the prior's shape around where it is now, moving as estimated."""
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.geometry import parts, se3
     from flexasm.robot.kinematics import RobotModel
 
-    cfg = EstimatorConfig(n=2000, state=state, init="gaussian", init_half_width=(2e-3, 2e-3, 1e-3),
-                          init_offset=(1e-3, 0.0, 0.0))
+    cfg = EstimatorConfig(n=2000, state=state, prior=Prior(kind="gaussian", half_width=(2e-3, 2e-3, 1e-3),
+                                                           offset=(1e-3, 0.0, 0.0)))
     contact = build_contact_model(parts.round_peg(), parts.round_hole(), cfg)
     est = Estimator.create(RobotModel.iiwa14(), np.eye(4), se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06])),
                            contact, cfg, np.random.default_rng(0))
@@ -238,7 +244,7 @@ def test_respread_keeps_a_share_and_redraws_the_rest_from_the_prior(state):
 def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
     """A failed attempt says the hole is not (across its axis) where the skill aimed: those particles die,
     whatever their height; a moving part's estimator has no exclusions (its old positions say nothing)."""
-    from flexasm.estimation.config import EstimatorConfig
+    from flexasm.estimation.config import EstimatorConfig, Prior
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import ExcludedRegions
     from flexasm.estimation.state_space import PoseState
@@ -255,8 +261,8 @@ def test_excluded_regions_refute_hole_positions_where_an_attempt_failed():
     contact = build_contact_model(parts.round_peg(), parts.round_hole(), EstimatorConfig())
     H = se3.make_pose(np.eye(3), np.array([0.6, 0, 0.06]))
     for state, has in (("position", True), ("pose", True), ("constant-velocity", False)):
-        cfg = EstimatorConfig(n=10, state=state, init_half_width=(1e-3,) * (3 if state == "position" else 6),
-                              init_offset=(0.0,) * (3 if state == "position" else 6))
+        d = 3 if state == "position" else 6
+        cfg = EstimatorConfig(n=10, state=state, prior=Prior(half_width=(1e-3,) * d, offset=(0.0,) * d))
         est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact, cfg, np.random.default_rng(0))
         assert (est.exclusions is not None) == has
         if has:
@@ -314,7 +320,6 @@ def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force
 def test_support_margin_widens_the_prior_box_across_the_hole_axis_only():
     """A particle 3 mm beyond the prior's box in x is inside the support with a 5 mm margin, one 3 mm beyond
     it in z is not; without a margin neither is."""
-    from dataclasses import replace
 
     from flexasm.estimation.estimator import Estimator, build_contact_model
     from flexasm.estimation.tactile import BoxSupport, ProductLikelihood
@@ -334,8 +339,8 @@ def test_support_margin_widens_the_prior_box_across_the_hole_axis_only():
                 stack.extend(f.factors)
         raise AssertionError("no BoxSupport")
 
-    base = EstimatorConfig(n=20, init_half_width=(20e-3, 20e-3, 5e-3), init_offset=(0.0, 0.0, 0.0))
+    base = EstimatorConfig(n=20, prior=Prior(half_width=(20e-3, 20e-3, 5e-3), offset=(0.0, 0.0, 0.0)))
     X = np.array([[23e-3, 0.0, 0.0], [0.0, -23e-3, 0.0], [0.0, 0.0, 8e-3]])
     m = None
     assert box(base).log_likelihood(X, m).tolist() == [-np.inf] * 3
-    assert box(replace(base, support_margin=5e-3)).log_likelihood(X, m).tolist() == [0.0, 0.0, -np.inf]
+    assert box(base.with_prior(support_margin=5e-3)).log_likelihood(X, m).tolist() == [0.0, 0.0, -np.inf]

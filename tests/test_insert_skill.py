@@ -81,7 +81,8 @@ def test_scenario_file_errors_name_the_field(tmp_path):
     for text, match in (
             ("base: round-peg\nuncertainty: {kind: uniform, position_mm: [2, 2, 2], colour: red}\n",
              r"uncertainty\.colour"),
-            ("base: round-peg\nestimator: {n: 100, sigma_tua: 5}\n", r"estimator\.sigma_tua"),
+            ("base: round-peg\nestimator: {n: 100, touch: {sigma_tua: 5}}\n", r"estimator\.touch\.sigma_tua.*unknown"),
+            ("base: round-peg\nestimator: {touch: {sigma_d_mm: -1}}\n", r"estimator\.touch\.sigma_d_mm=-1\.0"),
             ("base: round-peg\nestimator: {n: 0}\n", "N"),
             ("base: round-peg\nskill: {control: {oscillation: {amplitude: [3, 3, 0, 2, 2]}}}\n",
              r"oscillation\.amplitude.*6 finite numbers"),
@@ -109,7 +110,7 @@ def test_scenario_file_builds_what_it_says(tmp_path):
         "true_offset: {xyz_mm: [2, -1, 0]}\n"
         "uncertainty: {kind: gaussian, position_mm: [2, 2, 1]}\n"
         "strategy: tilt-and-align\n"
-        "estimator: {n: 200, sigma_tau: 4.0}\n"
+        "estimator: {n: 200, touch: {sigma_tau: 4.0}}\n"
         "skill: {timeout_s: 30, control: {oscillation: {amplitude: [3, 3, 0, 2, 2, 0]}}, retry: {retreat_mm: 20}}\n")
     sc = load_scenario(str(f))
     inst = sc.scenario.build()
@@ -117,7 +118,7 @@ def test_scenario_file_builds_what_it_says(tmp_path):
     assert sc.offset_mm_deg[:3] == (2.0, -1.0, 0.0)
     assert sc.uncertainty.kind == "gaussian" and np.allclose(sc.uncertainty.position, (2e-3, 2e-3, 1e-3))
     assert sc.config.strategy == "tilt-and-align" and sc.config.estimator.n == 200
-    assert sc.config.estimator.sigma_tau == 4.0 and sc.config.timeout_s == 30
+    assert sc.config.estimator.touch.sigma_tau == 4.0 and sc.config.timeout_s == 30
     assert sc.config.control.oscillation.amplitude == (3.0, 3.0, 0.0, 2.0, 2.0, 0.0)
     assert sc.config.control.oscillation.frequency == (1.5, 2.0, 0.0, 1.5, 1.4, 0.0)  # Publication 4's, not given
     assert sc.config.retry.retreat == 20e-3  # mm in the file, m inside
@@ -136,14 +137,14 @@ def test_the_experiments_run_the_shipped_presets():
     sc = load_scenario("round-peg-locally-guided")
     cfg, unc = case.settings()
     assert case.preset == "round-peg-locally-guided" and sc.config == cfg and sc.uncertainty == unc
-    assert cfg.strategy == "locally-guided" and cfg.local.guide_force == 20.0 and cfg.estimator.sigma_tau == 1.0
+    assert cfg.strategy == "locally-guided" and cfg.local.guide_force == 20.0 and cfg.estimator.touch.sigma_tau == 1.0
     assert unc == Uncertainty("uniform", (20e-3, 20e-3, 5e-3))
     inst, ref = sc.scenario.build(), get_scenario(case.scenario).build()  # Publication 5's pair, as built in
     assert np.allclose(inst.H_BCbar, ref.H_BCbar) and np.allclose(inst.H_CT, ref.H_CT)
     assert np.allclose(inst.workcell.held.mesh.vertices, ref.workcell.held.mesh.vertices)
     assert sc.offset_mm_deg[:3] == (10.0, -10.0, 0.0)
     fast = load_preset("publication-4-fast").config  # extends publication-4: its sections merged key by key
-    assert fast.estimator.start_rate == 0.5 and fast.estimator.state == "constant-velocity"
+    assert fast.estimator.motion.start_rate == 0.5 and fast.estimator.state == "constant-velocity"
     assert fast.retry.camera_recoveries == 1 and fast.start.wait_steps == 25
 
 
@@ -151,10 +152,11 @@ def test_a_scenario_file_extends_another(tmp_path):
     """`extends` merges the file's sections over the other's, key by key; a cycle or a missing file is refused."""
     from flexasm.errors import InputFileError
 
-    (tmp_path / "a.yaml").write_text("base: round-peg\nestimator: {n: 100, sigma_tau: 2.0}\nskill: {timeout_s: 9}\n")
+    (tmp_path / "a.yaml").write_text("base: round-peg\nestimator: {n: 100, touch: {sigma_tau: 2.0}}\n"
+                                     "skill: {timeout_s: 9}\n")
     (tmp_path / "b.yaml").write_text("extends: a.yaml\nestimator: {n: 50}\n")
     sc = load_scenario(str(tmp_path / "b.yaml"))
-    assert sc.config.estimator.n == 50 and sc.config.estimator.sigma_tau == 2.0 and sc.config.timeout_s == 9
+    assert sc.config.estimator.n == 50 and sc.config.estimator.touch.sigma_tau == 2.0 and sc.config.timeout_s == 9
     (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
     with pytest.raises(InputFileError, match="cycle"):
         load_scenario(str(tmp_path / "b.yaml"))
@@ -289,7 +291,7 @@ def test_a_collapsed_estimate_sends_the_part_back_into_the_camera_s_view():
     from flexasm.experiments.scenario_file import load_preset
 
     base = load_preset("publication-4").config
-    est = replace(base.estimator, travel=2e-3, n=100)
+    est = replace(base.estimator, motion=replace(base.estimator.motion, travel=2e-3), n=100)
     phases = []
     runs = {}
     for k in (0, 1):

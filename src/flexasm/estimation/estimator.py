@@ -29,17 +29,18 @@ def build_contact_model(held: Part, env: Part, cfg: EstimatorConfig):
     configuration's resolutions, stiffness k_C, d_t and point of application."""
     from flexasm.contact import ContactModel, PointShell, VoxelMap
 
-    vm = VoxelMap.from_part(env, resolution=cfg.voxel_size)
-    ps = PointShell.from_part(held, **({} if cfg.point_spacing is None else {"spacing": cfg.point_spacing}))
-    return ContactModel(vm, ps, stiffness=cfg.stiffness, d_t=cfg.d_t, application=cfg.contact_application)
+    vm = VoxelMap.from_part(env, resolution=cfg.touch.voxel_size)
+    t = cfg.touch
+    ps = PointShell.from_part(held, **({} if t.point_spacing is None else {"spacing": t.point_spacing}))
+    return ContactModel(vm, ps, stiffness=t.stiffness, d_t=t.d_t, application=t.contact_application)
 
 
 def draw_prior(cfg: EstimatorConfig, n: int, rng: np.random.Generator, centre=None) -> np.ndarray:
     """n samples of the configured initial distribution; `centre` replaces its mean."""
-    c = cfg.init_offset if centre is None else centre
-    if cfg.init == "gaussian":
-        return gaussian(n, c, cfg.init_half_width, rng)
-    return uniform_box(n, c, cfg.init_half_width, rng)
+    c = cfg.prior.offset if centre is None else centre
+    if cfg.prior.kind == "gaussian":
+        return gaussian(n, c, cfg.prior.half_width, rng)
+    return uniform_box(n, c, cfg.prior.half_width, rng)
 
 
 @dataclass
@@ -66,57 +67,59 @@ class Estimator:
                 return np.r_[np.full(3, s), np.full(3, np.deg2rad(0.1))]
             return np.array([s, 0.0, s, 0.0, s, 0.0])
 
-        diffusion = PureDiffusion(sig(cfg.sigma_p))
+        diffusion = PureDiffusion(sig(cfg.search.sigma_p))
         # Without touch the samplers' contact states are no evidence either: the bridge test puts the hole
         # wherever the peg would fit, and a peg resting beside the hole "fits" only in a hole under it
         # (measured, vision alone, static hole: the estimate followed the peg 30 mm off, the arm chasing it).
         if cfg.policy == "diffusion" or not cfg.tactile:
             prop = diffusion
         elif cfg.policy == "gaussian":
-            prop = GaussianSampler(ev, sig(cfg.sigma_g), diffusion, cfg.l_max)
+            prop = GaussianSampler(ev, sig(cfg.search.sigma_g), diffusion, cfg.search.l_max)
         else:
-            prop = BridgeTest(ev, sig(cfg.sigma_b), diffusion, cfg.l_max)
-        if cfg.force_projection:
+            prop = BridgeTest(ev, sig(cfg.search.sigma_b), diffusion, cfg.search.l_max)
+        if cfg.search.force_projection:
             prop = ForceProjection(ev, prop, contact.stiffness)
         if cfg.state == "constant-velocity":  # Pub. 4 Alg. 1: constant velocity, then the search sampler
-            prop = Chain((ConstantVelocity(np.array([0.0, cfg.sigma_v, 0.0, cfg.sigma_v, 0.0, 0.0]),
-                                           stop_rate=cfg.stop_rate, start_rate=cfg.start_rate,
-                                           max_speed=cfg.max_speed), prop))
+            mo = cfg.motion
+            prop = Chain((ConstantVelocity(np.array([0.0, mo.sigma_v, 0.0, mo.sigma_v, 0.0, 0.0]),
+                                           stop_rate=mo.stop_rate, start_rate=mo.start_rate,
+                                           max_speed=mo.max_speed), prop))
         X0 = draw_prior(cfg, cfg.n, rng)
-        lik = TactileLikelihood(ev, cfg.sigma_tau, cfg.sigma_d, cfg.mu, cfg.sigma_f)
+        lik = TactileLikelihood(ev, cfg.touch.sigma_tau, cfg.touch.sigma_d, cfg.touch.mu, cfg.touch.sigma_f)
         if not cfg.tactile:
             if camera is None:
                 raise ConfigError("tactile", False, "needs a camera: without touch and vision nothing is observed")
             lik = None
-        if cfg.prior_support:
+        if cfg.prior.support:
             # A static part cannot leave its prior's support: the box, or 4 sigma of a Gaussian (the
             # Gaussian's mass beyond is 6e-5 per variable; without a bound a static estimate ran away by
             # 161 mm on the profile grid). A part moving on the table keeps its height and stays within
             # `travel` of its prior in x and y (velocities free).
-            c, h = np.asarray(cfg.init_offset, dtype=float), np.asarray(cfg.init_half_width, dtype=float)
-            if cfg.init == "gaussian":
+            c, h = np.asarray(cfg.prior.offset, dtype=float), np.asarray(cfg.prior.half_width, dtype=float)
+            if cfg.prior.kind == "gaussian":
                 h = 4.0 * h
             if cfg.state != "constant-velocity":
-                h = h + np.r_[np.full(2, cfg.support_margin), np.zeros(len(h) - 2)]  # x, y only
+                h = h + np.r_[np.full(2, cfg.prior.support_margin), np.zeros(len(h) - 2)]  # x, y only
             if cfg.state == "constant-velocity":
-                h = h + np.array([cfg.travel, np.inf, cfg.travel, np.inf, 0.0, np.inf])
+                h = h + np.array([cfg.motion.travel, np.inf, cfg.motion.travel, np.inf, 0.0, np.inf])
             lik = BoxSupport(c - h, c + h) if lik is None else ProductLikelihood((BoxSupport(c - h, c + h), lik))
         if camera is not None:  # eq. 9 of Pub. 4: the product of the tactile and the visual likelihood
-            vis = VisualLikelihood(camera, ev, cfg.sigma_px, cfg.occlusion_px, cfg.p_miss, cfg.occlusion_rule)
-            if cfg.reset_share > 0:
+            v = cfg.vision
+            vis = VisualLikelihood(camera, ev, v.sigma_px, v.occlusion_px, v.p_miss, v.occlusion_rule)
+            if cfg.vision.reset_share > 0:
                 z_index = 4 if cfg.state == "constant-velocity" else 2
-                c_z = cfg.init_offset[z_index]
-                h_z = cfg.init_half_width[z_index] * (2.0 if cfg.init == "gaussian" else 1.0)
+                c_z = cfg.prior.offset[z_index]
+                h_z = cfg.prior.half_width[z_index] * (2.0 if cfg.prior.kind == "gaussian" else 1.0)
                 z0 = float(np.linalg.inv(ev.H_CbarB)[2, 3])  # Cbar's z axis is the table normal
-                prop = Chain((prop, SensorResetting(vis, (z0 + c_z - h_z, z0 + c_z + h_z), cfg.reset_share,
-                                                    3.0 * cfg.sigma_px)))
+                prop = Chain((prop, SensorResetting(vis, (z0 + c_z - h_z, z0 + c_z + h_z), cfg.vision.reset_share,
+                                                    3.0 * cfg.vision.sigma_px)))
             lik = vis if lik is None else ProductLikelihood((lik, vis))
         exclusions = None
         if cfg.state != "constant-velocity":
             exclusions = ExcludedRegions(state)
             factors = lik.factors if isinstance(lik, ProductLikelihood) else (lik,)
             lik = ProductLikelihood((*factors, exclusions))
-        pf = ParticleFilter(X0, prop, lik, rng, cfg.ess_threshold, ess_floor=cfg.ess_floor)
+        pf = ParticleFilter(X0, prop, lik, rng, cfg.resampling.ess_threshold, ess_floor=cfg.resampling.ess_floor)
         return cls(pf, ev, cfg, exclusions)
 
     @classmethod

@@ -61,7 +61,8 @@ POSITION_HALF_WIDTH = 2e-3  # m, issue 6 item 5: +-2 mm
 ROTATION_HALF_WIDTH = np.deg2rad(2.0)  # rad, issue 6 item 5: +-2 deg
 UNCERTAINTY = Uncertainty("uniform", (POSITION_HALF_WIDTH,) * 3, (ROTATION_HALF_WIDTH,) * 3)
 # Publication 5's filter at the resolution automate_report chose for these small parts.
-ESTIMATOR = replace(PUB5_ESTIMATOR, voxel_size=automate_report.RESOLUTION, point_spacing=automate_report.SPACING)
+ESTIMATOR = replace(PUB5_ESTIMATOR, touch=replace(PUB5_ESTIMATOR.touch, voxel_size=automate_report.RESOLUTION,
+                                                   point_spacing=automate_report.SPACING))
 GRASP_STANDOFF = 0.05  # m, flange to the plug's top face (see the module doc)
 FIT_TOLERANCE = 0.2e-3  # m, as InsertPart.check: deeper than this at the goal, the plug does not fit
 NO_GOAL = "none: a measure of generality (issue 6, item 5)"
@@ -135,7 +136,7 @@ def setup(folder: Path, config: InsertConfig) -> AutomateSetup:
     held, env, H_MD, H_MC, notes = _parts(str(folder))
     e = config.estimator
     t0 = time.perf_counter()
-    contact = _contact(str(folder), e.voxel_size, e.point_spacing, e.stiffness, e.d_t)
+    contact = _contact(str(folder), e.touch.voxel_size, e.touch.point_spacing, e.touch.stiffness, e.touch.d_t)
     notes = {**notes, "contact_model_s": round(time.perf_counter() - t0, 2)}
     length = float(held.mesh.bounds[1, 2])  # plug tip (D) to its top face
     H_AD = se3.make_pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, length + GRASP_STANDOFF]))
@@ -305,7 +306,8 @@ def run_experiment(out: Path, subset: int = 3, runs: int = 2, strategy: str = "l
         "assemblies": [f.name for f in folders], "runs_per_assembly": runs, "seed": seed,
         "uncertainty": {"kind": "uniform", "position_mm": [POSITION_HALF_WIDTH * 1e3] * 3,
                         "rotation_deg": [float(np.rad2deg(ROTATION_HALF_WIDTH))] * 3},
-        "contact_resolution_mm": {"voxel": ESTIMATOR.voxel_size * 1e3, "point_spacing": ESTIMATOR.point_spacing * 1e3},
+        "contact_resolution_mm": {"voxel": ESTIMATOR.touch.voxel_size * 1e3,
+                                  "point_spacing": ESTIMATOR.touch.point_spacing * 1e3},
         "timeout_s": config.timeout_s,
         "frames": "D: plug tip on its bounding-box axis; C: socket top on the same axis; T = assembled pose of D in C",
         "setups": setups, "wall_s": time.perf_counter() - t0,

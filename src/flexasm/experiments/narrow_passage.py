@@ -22,7 +22,7 @@ from typing import Callable
 import numpy as np
 
 from flexasm.errors import ConfigError
-from flexasm.estimation.config import POLICIES, EstimatorConfig
+from flexasm.estimation.config import POLICIES, EstimatorConfig, Touch
 from flexasm.estimation.estimator import build_contact_model
 from flexasm.estimation.offline import parts_for, run_offline
 from flexasm.geometry import se3
@@ -55,8 +55,8 @@ RECORDING_OFFSETS_MM = (
 
 def check_offsets_in_prior(offsets_mm, cfg: EstimatorConfig) -> None:
     """Publication 2 places the truth inside the initial cube (its mean shifted by a third of the side)."""
-    lo = 1e3 * (np.asarray(cfg.init_offset) - np.asarray(cfg.init_half_width))
-    hi = 1e3 * (np.asarray(cfg.init_offset) + np.asarray(cfg.init_half_width))
+    lo = 1e3 * (np.asarray(cfg.prior.offset) - np.asarray(cfg.prior.half_width))
+    hi = 1e3 * (np.asarray(cfg.prior.offset) + np.asarray(cfg.prior.half_width))
     for i, off in enumerate(offsets_mm):
         o = np.asarray(off[:3], dtype=float)
         if np.any(o < lo) | np.any(o > hi):
@@ -123,7 +123,7 @@ def _evaluate(args) -> Run:
     rec_index, path, policy, n, rep, base = args
     rec = Recording.load(path)
     cfg = replace(base, policy=policy, n=n)
-    key = (cfg.voxel_size, cfg.point_spacing, cfg.stiffness, cfg.d_t)
+    key = (cfg.touch.voxel_size, cfg.touch.point_spacing, cfg.touch.stiffness, cfg.touch.d_t)
     if key not in _CONTACT:
         _CONTACT[key] = build_contact_model(*parts_for(rec.meta), cfg)
     seed = 1000 * rec_index + 10 * rep + POLICIES.index(policy)
@@ -133,7 +133,7 @@ def _evaluate(args) -> Run:
 
 
 # Publication 2: voxelmap 1 mm, pointshell of 5,666 points (3.32 mm spacing gives 5,747).
-PUB2_CONFIG = EstimatorConfig(voxel_size=1e-3, point_spacing=3.32e-3)
+PUB2_CONFIG = EstimatorConfig(touch=Touch(voxel_size=1e-3, point_spacing=3.32e-3))
 
 
 def run_experiment(out: Path, n_values=N_VALUES, policies=POLICIES, repetitions: int = 5, n_recordings: int = 5,

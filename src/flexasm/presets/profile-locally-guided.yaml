@@ -5,6 +5,7 @@ base: profile-fixture
 uncertainty: {kind: gaussian, position_mm: [2, 2, 2]}
 strategy: locally-guided
 estimator:
-  contact_application: pressure         # "Where the contact force acts"
-  sigma_tau: 1.0                        # Nm, "Torque noise of 1 Nm"
-  sigma_f: 20.0                         # N, "Force magnitude fitted around k_C d"
+  touch:
+    contact_application: pressure       # "Where the contact force acts"
+    sigma_tau: 1.0                      # Nm, "Torque noise of 1 Nm"
+    sigma_f: 20.0                       # N, "Force magnitude fitted around k_C d"

@@ -4,4 +4,5 @@
 extends: publication-4
 name: publication-4-detector
 estimator:
-  occlusion_px: 100.0                   # px, Pub. 4 Sec. 6.2
+  vision:
+    occlusion_px: 100.0                 # px, Pub. 4 Sec. 6.2

@@ -3,5 +3,6 @@
 extends: publication-4
 name: publication-4-fast
 estimator:
-  start_rate: 0.5                       # 1/s, in steps with a camera detection
-  max_speed: 0.015                      # m/s
+  motion:
+    start_rate: 0.5                     # 1/s, in steps with a camera detection
+    max_speed_mm_s: 15

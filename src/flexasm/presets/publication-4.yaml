@@ -7,16 +7,19 @@ uncertainty: {kind: uniform, position_mm: [10, 10, 5]}
 strategy: tilt-and-align
 estimator:
   state: constant-velocity              # Pub. 4 Alg. 1
-  sigma_d: 0.0005                       # m, Pub. 4 Table 1
-  p_miss: 0.1                           # "Negative visual information and sensor resetting"
-  reset_share: 0.1
-  occlusion_rule: detection             # "Occlusion rule for detections"
-  occlusion_px: 0.0                     # px: every detection weighs ("Hole detector")
-  sigma_f: 20.0                         # N, "Force magnitude fitted around k_C d"
-  sigma_px: 3.0                         # px, "Visual likelihood of 3 px"
-  stop_rate: 0.2                        # 1/s, "Stops and starts of a moving part"
-  contact_application: pressure         # "Where the contact force acts"
-  sigma_tau: 1.0                        # Nm, "Torque noise of 1 Nm"
+  touch:
+    sigma_d_mm: 0.5                     # Pub. 4 Table 1
+    sigma_f: 20.0                       # N, "Force magnitude fitted around k_C d"
+    contact_application: pressure       # "Where the contact force acts"
+    sigma_tau: 1.0                      # Nm, "Torque noise of 1 Nm"
+  vision:
+    p_miss: 0.1                         # "Negative visual information and sensor resetting"
+    reset_share: 0.1
+    occlusion_rule: detection           # "Occlusion rule for detections"
+    occlusion_px: 0.0                   # px: every detection weighs ("Hole detector")
+    sigma_px: 3.0                       # px, "Visual likelihood of 3 px"
+  motion:
+    stop_rate: 0.2                      # 1/s, "Stops and starts of a moving part"
 skill:
   timeout_s: 90.0
   start:

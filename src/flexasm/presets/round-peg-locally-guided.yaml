@@ -9,10 +9,12 @@ true_offset: {xyz_mm: [10, -10, 0]}     # simulation only; --offset replaces it
 uncertainty: {kind: uniform, position_mm: [20, 20, 5]}
 strategy: locally-guided
 estimator:
-  contact_application: pressure         # "Where the contact force acts"
-  sigma_tau: 1.0                        # Nm, "Torque noise of 1 Nm"
-  sigma_f: 20.0                         # N, "Force magnitude fitted around k_C d"
-  support_margin: 0.005                 # m, "Prior support and support_margin"
+  touch:
+    contact_application: pressure       # "Where the contact force acts"
+    sigma_tau: 1.0                      # Nm, "Torque noise of 1 Nm"
+    sigma_f: 20.0                       # N, "Force magnitude fitted around k_C d"
+  prior:
+    support_margin_mm: 5                # "Prior support and support_margin"
 skill:
   control:
     oscillation:                        # "Oscillation of the round peg": the support's hull shows where the hole is

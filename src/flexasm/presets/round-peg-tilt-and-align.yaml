@@ -5,7 +5,8 @@ base: round-peg-1mm
 uncertainty: {kind: uniform, position_mm: [20, 20, 5]}
 strategy: tilt-and-align
 estimator:
-  support_margin: 0.005                 # m, "Prior support and support_margin"
+  prior:
+    support_margin_mm: 5                # "Prior support and support_margin"
 skill:
   control:
     filter_rate_hz: 6.67                # Hz, every 0.15 s as Publication 3 ("Filter rate")

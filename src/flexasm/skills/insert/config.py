@@ -9,7 +9,7 @@ import numpy as np
 
 from flexasm.errors import (ConfigError, check_fraction, check_in, check_integer, check_nonnegative,
                             check_optional_nonnegative, check_optional_positive, check_positive)
-from flexasm.estimation.config import EstimatorConfig
+from flexasm.estimation.config import EstimatorConfig, Resampling, Search, Touch
 from flexasm.robot.interface import Oscillation
 from typing import Annotated
 
@@ -59,21 +59,23 @@ class Uncertainty:
         off[: len(self.offset)] = self.offset
         if base.state == "constant-velocity":  # (x, xd, y, yd, z, zd), starting at rest
             p = self.position
-            return replace(base, init=self.kind, init_offset=(off[0], 0.0, off[1], 0.0, off[2], 0.0),
-                           init_half_width=(p[0], 0.0, p[1], 0.0, p[2], 0.0))
+            return base.with_prior(kind=self.kind, offset=(off[0], 0.0, off[1], 0.0, off[2], 0.0),
+                                   half_width=(p[0], 0.0, p[1], 0.0, p[2], 0.0))
         if self.has_rotation:
             # The filter's diffusion needs a non-zero spread in every variable it carries.
-            return replace(base, state="pose", init=self.kind, init_offset=tuple(off),
-                           init_half_width=tuple(self.position) + tuple(self.rotation))
-        return replace(base, state="position", init=self.kind, init_offset=tuple(off[:3]),
-                       init_half_width=tuple(self.position))
+            prior = replace(base.prior, kind=self.kind, offset=tuple(off),
+                            half_width=tuple(self.position) + tuple(self.rotation))
+            return replace(base, state="pose", prior=prior)
+        prior = replace(base.prior, kind=self.kind, offset=tuple(off[:3]), half_width=tuple(self.position))
+        return replace(base, state="position", prior=prior)
 
 
 # Publication 5: N = 320 samples, the bridge test, the rest as Publication 2; flexasm adds Coulomb friction
 # in the likelihood with the parts' coefficient (0.3, aluminium on aluminium), adaptive tempering with an ESS
 # floor of 0.3 N and the force projection (docs/decisions.md: "Coulomb friction in the likelihood",
 # "Adaptive tempering (ESS floor)", "Force projection").
-PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, mu=0.3, ess_floor=0.3, force_projection=True)
+PUB5_ESTIMATOR = EstimatorConfig(policy="bridge", n=320, touch=Touch(mu=0.3), resampling=Resampling(ess_floor=0.3),
+                                 search=Search(force_projection=True))
 
 
 @dataclass(frozen=True)

@@ -114,7 +114,7 @@ class InsertPart(Skill):
         det = m.detections[-1]
         z0, hz = float(self.H_BCbar[2, 3]), float(self.uncertainty.position[2])
         X = init_along_ray(self.camera, det.u, det.v, (z0 - hz, z0 + hz), est.filter.n, rng,
-                           np.linalg.inv(self.H_BCbar), self.estimator_config.sigma_px)
+                           np.linalg.inv(self.H_BCbar), self.estimator_config.vision.sigma_px)
         if est.evaluator.state.dim == 3:
             X = X[:, 0::2]
         elif not hasattr(est.evaluator.state, "position_index"):
