@@ -321,7 +321,7 @@ def test_modality_comparison_repeats_the_moving_camera_rows_with_publication_4s_
         assert ours_cfg.estimator.vision.occlusion_px == 0.0 and paper_cfg.estimator.vision.occlusion_px == 100.0
         assert paper_cfg.estimator.tactile == ours_cfg.estimator.tactile == (mod == "both")
     assert not any("Publication 4's detector" in c.case and c.speed == 0 for c in cases)
-    assert moving_hole_camera(detector="publication-4").track_s == 0.0 < moving_hole_camera().track_s
+    assert moving_hole_camera(detector="publication-4").detector.track_s == 0.0 < moving_hole_camera().detector.track_s
     with pytest.raises(ConfigError) as e:
         moving_hole_camera(detector="blob")
     assert e.value.field == "detector"

@@ -126,7 +126,9 @@ def moving_hole_camera(calibration_error=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), det
         from flexasm.errors import ConfigError
 
         raise ConfigError("detector", detector, f"must be one of {', '.join(DETECTORS)}")
-    extra = {"track_s": 0.0} if detector == "publication-4" else {}
+    from flexasm.perception import HoleDetectorConfig
+
+    extra = {"detector": HoleDetectorConfig(track_s=0.0)} if detector == "publication-4" else {}
     return CameraSensorConfig(H_BV=H_BV, calibration_error_mm=tuple(err_mm), calibration_error_deg=tuple(err_deg),
                               **extra)
 

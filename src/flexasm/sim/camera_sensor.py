@@ -87,7 +87,6 @@ def looking_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return se3.make_pose(np.column_stack([x, np.cross(z, x), z]), p)
 
 
-_DETECTOR = HoleDetectorConfig()
 
 
 @dataclass(frozen=True)
@@ -107,16 +106,9 @@ class CameraSensorConfig:
     fallback_sigma_px: float = 1.0  # px, fallback noise; flexasm's choice, about the rendered detector's error
     occlusion_px: float = 100.0  # px, Pub. 4 Sec. 6.2: the held part this close to the hole centre hides it
     render: bool | None = None  # None: render when possible, else fall back; False: always fall back
-    # The detector (`flexasm.perception.HoleDetectorConfig`, where each value's source is given); `track_s` 0:
-    # whole openings only (Publication 4's detector).
-    part_max_saturation: int = _DETECTOR.part_max_saturation
-    part_min_value: int = _DETECTOR.part_min_value
-    min_hole_area_px: float = _DETECTOR.min_hole_area_px
-    min_solidity: float = _DETECTOR.min_solidity
-    track_s: float = _DETECTOR.track_s
-    search_px: float = _DETECTOR.search_px
-    search_px_s: float = _DETECTOR.search_px_s
-    rim_min_fraction: float = _DETECTOR.rim_min_fraction
+    # The detector's settings (where each value's source is given); `track_s` 0: whole openings only
+    # (Publication 4's detector).
+    detector: HoleDetectorConfig = HoleDetectorConfig()
     # The robot's own silhouette (`flexasm.perception.RobotSilhouette`), widened for the calibration error.
     self_margin_px: int = 10  # px: 6 px calibration error (`insertion_campaign.PUB4_CAMERA_ERROR`), plus 4
     dark_cap_depth: float = 0.5e-3  # m below the entrance C where the hole's darkness is painted
@@ -147,17 +139,11 @@ class CameraSensorConfig:
             object.__setattr__(self, name, tuple(float(a) for a in v))
         if not self.self_margin_px >= 0:
             raise ConfigError("camera.self_margin_px", self.self_margin_px, "must be >= 0")
-        self.detector()  # checks the detector's settings
+        if not isinstance(self.detector, HoleDetectorConfig):
+            raise ConfigError("camera.detector", self.detector, "must be a HoleDetectorConfig")
         if not self.fallback_sigma_px >= 0 or not self.occlusion_px >= 0:
             raise ConfigError("camera.fallback_sigma_px", (self.fallback_sigma_px, self.occlusion_px),
                               "noise and occlusion radius must be >= 0")
-
-    def detector(self) -> HoleDetectorConfig:
-        """The detector's settings."""
-        return HoleDetectorConfig(
-            part_max_saturation=self.part_max_saturation, part_min_value=self.part_min_value,
-            min_hole_area_px=self.min_hole_area_px, min_solidity=self.min_solidity, track_s=self.track_s,
-            search_px=self.search_px, search_px_s=self.search_px_s, rim_min_fraction=self.rim_min_fraction)
 
     def pinhole(self) -> PinholeCamera:
         """The calibrated camera: the model the estimator and the detector are given."""
@@ -193,7 +179,7 @@ class CameraSensor:
         self._renderer: mujoco.Renderer | None = None
         wcfg = workcell.cfg
         # What the robot knows of itself and the part: the detector and the robot's silhouette, no sim state.
-        self.detector = HoleDetector(self.cfg.pinhole(), wcfg.env.mesh, self._H_BCbar, self.cfg.detector())
+        self.detector = HoleDetector(self.cfg.pinhole(), wcfg.env.mesh, self._H_BCbar, self.cfg.detector)
         self.silhouette = RobotSilhouette(workcell.robot_model, wcfg.held.mesh, wcfg.H_AD,
                                           margin_px=self.cfg.self_margin_px)
         # Fan triangles (k, 3, 3) of the hole openings in the part frame C (for the dark cap).
@@ -339,7 +325,7 @@ class CameraSensor:
         # Keep the phase (18 images per simulated second at any sample rate); after a long pause restart.
         self._next_t = self._next_t + self._period if self._next_t + self._period > t else t + self._period
         if self.mode == "rendered":
-            det = self.detect(self.render(), t, self.self_mask(q) if self.cfg.track_s > 0 else None)
+            det = self.detect(self.render(), t, self.self_mask(q) if self.cfg.detector.track_s > 0 else None)
         else:
             det = self.detect_fallback(t)
         if det is None:
