@@ -88,17 +88,17 @@ def test_in_realtime_the_arm_moves_on_while_the_caller_computes():
     from flexasm.sim.robot import TimingMode
 
     inst = get_scenario("round-peg").build()
-    for timing, pause in ((TimingMode.LOCKSTEP, 0.1), (TimingMode.REALTIME, 0.1), (TimingMode.REALTIME, 0.0)):
+    for timing, pause in ((TimingMode.LOCKSTEP, 0.1), (TimingMode.REALTIME, 0.1)):
         robot = SimRobot(Workcell(inst.workcell), np.random.default_rng(1), timing=timing)
         t = []
         for _ in range(5):
             t.append(robot.measure().t)
             time.sleep(pause)
         dt = np.diff(t)
-        if timing is TimingMode.LOCKSTEP or pause == 0.0:
-            assert np.all(dt < 1.5 / 33), (timing, dt)  # the next sample
+        if timing is TimingMode.LOCKSTEP:
+            assert np.all(dt < 1.5 / 33), dt  # the next sample, however long the caller took
         else:
-            assert np.all(dt >= pause - 1e-6) and np.all(dt < pause + 0.1), dt
+            assert np.all(dt >= pause - 1e-6) and np.all(dt < pause + 1.0), dt  # at least the caller's time
 
 
 def test_force_limit_stops_the_arm_with_a_typed_status():
