@@ -1,5 +1,10 @@
 """Compiled kernels of the contact model (numba). Plain arrays in, plain arrays out.
 
+The arrays travel in named tuples, built once with the objects they describe:
+`Grid` (the voxel map, `VoxelMap.kernel_grid`), `Shell` (the point shell and
+its leaves) and `Clusters` (the clusters of leaves and their representatives)
+of a `ContactModel`, and `QueryParams` (its contact law and tolerances).
+
 Precision: the voxel grid is float32 (4 bytes a grid point; the distances it
 holds are accurate to ~1e-8 m, far below a voxel); everything else is float64
 (points, poses, interpolation weights, sums): scalar float64 costs the same as
@@ -7,9 +12,9 @@ float32 here, and the float32 interpolation is only 5 % faster. With
 `fastmath` the kernels reorder sums; they agree with the plain-numpy
 reference (`reference.py`) to ~1e-11 m, and the tests allow 1e-9 m.
 
-Grid: `grid` is the voxel map's values flattened (C order, shape n0 x n1 x
-n2), spacing h, `origin` its first point; a pose maps D's points straight to
-grid coordinates (voxels), g = (R p + t - origin) / h.
+Grid: `Grid.values` is the voxel map's values flattened (C order, shape n0 x
+n1 x n2), spacing h, `origin` its first point; a pose maps D's points straight
+to grid coordinates (voxels), g = (R p + t - origin) / h.
 
 Culling, two levels: the shell points are stored leaf by leaf (a few points
 each) and the leaves cluster by cluster. Each leaf and cluster has a centre c,
@@ -30,6 +35,7 @@ positive), the dissertation's convention.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -39,12 +45,85 @@ CONTACT = 1
 INVALID = 2
 N_HINTS = 8  # points `classify` tries first: those that decided the last poses it found INVALID late
 
+
+class Grid(NamedTuple):
+    """The voxel map of C: values[(i * n1 + j) * n2 + k] is the signed distance at origin + spacing * (i, j, k)."""
+
+    values: np.ndarray  # (n0 n1 n2,) float32 m, positive inside C
+    n0: int  # grid points per axis (scalars: a tuple inside a named tuple cannot enter a prange body)
+    n1: int
+    n2: int
+    origin: np.ndarray  # (3,) m, frame C
+    spacing: float  # m
+
+
+class Shell(NamedTuple):
+    """The point shell of D, sorted by leaf: leaf l holds points[leaf_start[l]:leaf_start[l + 1]], all within
+    leaf_radii[l] of leaf_centres[l]; leaf_slack[l] bounds how far above phi(centre) their values reach."""
+
+    points: np.ndarray  # (P, 3) m, frame D
+    normals: np.ndarray  # (P, 3) unit, outward
+    leaf_start: np.ndarray  # (L + 1,) int64
+    leaf_centres: np.ndarray  # (L, 3) m
+    leaf_radii: np.ndarray  # (L,) m
+    leaf_slack: np.ndarray  # (L,) m
+
+
+class Clusters(NamedTuple):
+    """The clusters of the shell's leaves: cluster k holds the leaves leaves[k]:leaves[k + 1], all its points
+    within radii[k] of centres[k] (bound slack[k]) and within rep_radii[k] of the shell point rep_points[k]
+    (bound rep_slack[k]; `classify`'s representatives)."""
+
+    leaves: np.ndarray  # (K + 1,) int64
+    centres: np.ndarray  # (K, 3) m
+    radii: np.ndarray  # (K,) m
+    slack: np.ndarray  # (K,) m
+    rep_points: np.ndarray  # (K, 3) m
+    rep_radii: np.ndarray  # (K,) m
+    rep_slack: np.ndarray  # (K,) m
+
+
+class QueryParams(NamedTuple):
+    """The contact law and tolerances of `query` (see `_query_one`)."""
+
+    stiffness: float  # N/m, k_C of eq. 3.18
+    cull_margin: float  # m
+    deepest_tol: float  # m
+    pressure: bool  # the force acts at the pressure centre instead of the deepest point
+    d_t: float  # m, the invalid depth of eq. 3.19
+
+
+class QueryOut(NamedTuple):
+    """`query`'s results for N poses (see `query`)."""
+
+    distance: np.ndarray  # (N,) m
+    wrench: np.ndarray  # (N, 6) (f, m) in D
+    deepest: np.ndarray  # (N, 3) m in D
+    state: np.ndarray  # (N,) int8
+    evaluated: np.ndarray  # (N,) int32
+    support: np.ndarray  # (N, 6) m^2
+
+
+class _QueryScratch(NamedTuple):
+    cl_bound: np.ndarray  # (K,) the clusters' bounds
+    visited: np.ndarray  # (K,) int64, the clusters looked into
+    leaf_max: np.ndarray  # (L,) the largest value of each leaf looked into
+    phi: np.ndarray  # (P,) the values of the points looked up
+
+
+class _ClassifyScratch(NamedTuple):
+    order: np.ndarray  # (K,) int64, phase-1 order of the clusters
+    hint: np.ndarray  # (N_HINTS,) int64, phase-0 points (-1: none)
+    cl_bound: np.ndarray  # (K,) the clusters' bounds
+    todo: np.ndarray  # (K,) int64, phase-2 clusters
+
 # ---------------------------------------------------------------- grid lookup
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _lerp(grid, s0, s1, g0, g1, g2):
-    """Trilinear interpolation at grid coordinates g known to lie in [0, n - 1) on every axis."""
+def _lerp(values, s0, s1, g0, g1, g2):
+    """Trilinear interpolation of `Grid.values` (strides s0, s1) at grid coordinates g known to lie in
+    [0, n - 1) on every axis."""
     i0 = int(g0)
     i1 = int(g1)
     i2 = int(g2)
@@ -52,23 +131,24 @@ def _lerp(grid, s0, s1, g0, g1, g2):
     f1 = g1 - i1
     f2 = g2 - i2
     k = i0 * s0 + i1 * s1 + i2
-    a = grid[k] + f2 * (grid[k + 1] - grid[k])
-    b = grid[k + s1] + f2 * (grid[k + s1 + 1] - grid[k + s1])
-    c = grid[k + s0] + f2 * (grid[k + s0 + 1] - grid[k + s0])
-    d = grid[k + s0 + s1] + f2 * (grid[k + s0 + s1 + 1] - grid[k + s0 + s1])
+    a = values[k] + f2 * (values[k + 1] - values[k])
+    b = values[k + s1] + f2 * (values[k + s1 + 1] - values[k + s1])
+    c = values[k + s0] + f2 * (values[k + s0 + 1] - values[k + s0])
+    d = values[k + s0 + s1] + f2 * (values[k + s0 + s1 + 1] - values[k + s0 + s1])
     ab = a + f1 * (b - a)
     cd = c + f1 * (d - c)
     return ab + f0 * (cd - ab)
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _phi(grid, n0, n1, n2, h, g0, g1, g2):
+def _phi(grid, g0, g1, g2):
     """(phi, out) at grid coordinates g anywhere; out = distance (m) of the point outside the grid box.
 
     Outside the grid: the value at the nearest point of the grid box minus
     the distance to it. The field stays continuous, and below -pad (the
     boundary values) everywhere outside, a bound on the true distance.
     """
+    values, n0, n1, n2, h = grid.values, grid.n0, grid.n1, grid.n2, grid.spacing
     c0 = min(max(g0, 0.0), n0 - 1.0)
     c1 = min(max(g1, 0.0), n1 - 1.0)
     c2 = min(max(g2, 0.0), n2 - 1.0)
@@ -81,10 +161,10 @@ def _phi(grid, n0, n1, n2, h, g0, g1, g2):
     f0 = c0 - i0
     f1 = c1 - i1
     f2 = c2 - i2
-    a = grid[k] + f2 * (grid[k + 1] - grid[k])
-    b = grid[k + s1] + f2 * (grid[k + s1 + 1] - grid[k + s1])
-    c = grid[k + s0] + f2 * (grid[k + s0 + 1] - grid[k + s0])
-    d = grid[k + s0 + s1] + f2 * (grid[k + s0 + s1 + 1] - grid[k + s0 + s1])
+    a = values[k] + f2 * (values[k + 1] - values[k])
+    b = values[k + s1] + f2 * (values[k + s1 + 1] - values[k + s1])
+    c = values[k + s0] + f2 * (values[k + s0 + 1] - values[k + s0])
+    d = values[k + s0 + s1] + f2 * (values[k + s0 + s1 + 1] - values[k + s0 + s1])
     ab = a + f1 * (b - a)
     cd = c + f1 * (d - c)
     e0 = g0 - c0
@@ -95,29 +175,33 @@ def _phi(grid, n0, n1, n2, h, g0, g1, g2):
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _grid_map(H, origin, h):
+def _grid_map(H, grid):
     """The affine map of a pose H_CD from D's coordinates to C's grid coordinates (in voxels), row by row."""
-    ih = 1.0 / h
+    origin = grid.origin
+    ih = 1.0 / grid.spacing
     return (H[0, 0] * ih, H[0, 1] * ih, H[0, 2] * ih, (H[0, 3] - origin[0]) * ih,
             H[1, 0] * ih, H[1, 1] * ih, H[1, 2] * ih, (H[1, 3] - origin[1]) * ih,
             H[2, 0] * ih, H[2, 1] * ih, H[2, 2] * ih, (H[2, 3] - origin[2]) * ih)
 
 
 @njit(inline="always", cache=True)
-def _grid_limits(n0, n1, n2):
+def _grid_limits(grid):
     """Strides (s0, s1) of the flattened grid and the last cell index per axis, less a rounding margin."""
+    n0, n1, n2 = grid.n0, grid.n1, grid.n2
     return n1 * n2, n2, n0 - 1.0 - 1e-6, n1 - 1.0 - 1e-6, n2 - 1.0 - 1e-6
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def sdf_at_points(grid, shape, origin, spacing, points):
-    """Interpolated signed distance (M,) at points (M, 3) given in the grid's frame."""
-    n0, n1, n2 = shape[0], shape[1], shape[2]
+def sdf_at_points(grid, points):
+    """Interpolated signed distance (M,) of a `Grid` at points (M, 3) given in the grid's frame."""
+    # the fields enter the prange body, not the tuple: a tuple there changes the loop's compiled arithmetic
+    # (rounding, ~1e-18 m)
+    values, n0, n1, n2, origin, spacing = grid
     ih = 1.0 / spacing
     out = np.empty(points.shape[0])
     for j in prange(points.shape[0]):
-        out[j] = _phi(grid, n0, n1, n2, spacing, (points[j, 0] - origin[0]) * ih, (points[j, 1] - origin[1]) * ih,
-                      (points[j, 2] - origin[2]) * ih)[0]
+        out[j] = _phi(Grid(values, n0, n1, n2, origin, spacing), (points[j, 0] - origin[0]) * ih,
+                      (points[j, 1] - origin[1]) * ih, (points[j, 2] - origin[2]) * ih)[0]
     return out
 
 
@@ -153,12 +237,11 @@ def first_bad_pose(H, tol):
 
 
 @njit(fastmath=True, cache=True)
-def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-               cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max,
-               phi, support):
-    """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4). Scratch: cl_bound, visited, leaf_max, phi.
-    support (6,): written with the penetration-weighted covariance (xx, xy, xz, yy, yz, zz, m^2 in D) of the
-    penetrating points about their pressure centre, the spread of the region that holds D up (zero when free).
+def _query_one(H, grid, shell, clusters, params, scratch, support):
+    """(d, fx, fy, fz, qx, qy, qz, n_evaluated) for one pose H_CD (4, 4) (`Grid`, `Shell`, `Clusters`,
+    `QueryParams`; scratch a `_QueryScratch`). support (6,): written with the penetration-weighted covariance
+    (xx, xy, xz, yy, yz, zz, m^2 in D) of the penetrating points about their pressure centre, the spread of the
+    region that holds D up (zero when free).
 
     Q is the deepest point, or with `pressure` (in contact) the penetration-weighted centroid of the
     penetrating points: every point with phi >= 0 is looked up either way (see below), so both are exact.
@@ -172,17 +255,23 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     the reported distance is the larger of the best value looked up and the
     best skipped bound: an upper bound on the true one, below -cull_margin.
     """
-    ih = 1.0 / h  # radii in voxels below
+    values = grid.values
+    points, normals, leaf_start, leaf_c, leaf_r, leaf_s = shell
+    cl_leaf, cl_c, cl_r, cl_s = clusters.leaves, clusters.centres, clusters.radii, clusters.slack
+    stiffness, pressure = params.stiffness, params.pressure
+    cull_margin, deepest_tol = params.cull_margin, params.deepest_tol
+    cl_bound, visited, leaf_max, phi = scratch
+    ih = 1.0 / grid.spacing  # radii in voxels below
     for c in range(6):
         support[c] = 0.0
-    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
-    s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, grid)
+    s0, s1, lim0, lim1, lim2 = _grid_limits(grid)
     n_cl = cl_c.shape[0]
     best = -np.inf
     k_best = 0
     for k in range(n_cl):
         x, y, z = cl_c[k, 0], cl_c[k, 1], cl_c[k, 2]
-        v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+        v, out = _phi(grid, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
                       a20 * x + a21 * y + a22 * z + b2)
         bnd = v + cl_s[k] + min(out, cl_r[k])
         cl_bound[k] = bnd
@@ -232,10 +321,10 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
             g1 = a10 * x + a11 * y + a12 * z + b1
             g2 = a20 * x + a21 * y + a22 * z + b2
             if cl_inside:  # the whole cluster lies in the grid: no clamping (the common case, ~25 % faster)
-                bnd = _lerp(grid, s0, s1, g0, g1, g2) + leaf_s[leaf]
+                bnd = _lerp(values, s0, s1, g0, g1, g2) + leaf_s[leaf]
                 inside = True
             else:
-                v, out = _phi(grid, n0, n1, n2, h, g0, g1, g2)
+                v, out = _phi(grid, g0, g1, g2)
                 bnd = v + leaf_s[leaf] + min(out, leaf_r[leaf])
                 rv = leaf_r[leaf] * ih
                 inside = (g0 - rv > 0.0 and g1 - rv > 0.0 and g2 - rv > 0.0
@@ -252,9 +341,9 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
                 p1 = a10 * x + a11 * y + a12 * z + b1
                 p2 = a20 * x + a21 * y + a22 * z + b2
                 if inside:
-                    v = _lerp(grid, s0, s1, p0, p1, p2)
+                    v = _lerp(values, s0, s1, p0, p1, p2)
                 else:
-                    v = _phi(grid, n0, n1, n2, h, p0, p1, p2)[0]
+                    v = _phi(grid, p0, p1, p2)[0]
                 phi[j] = v
                 m = max(m, v)
                 w = max(v, 0.0)  # eq. 3.18's F_P: penetration-weighted sum of minus D's outward normals
@@ -323,20 +412,22 @@ def _query_one(H, grid, n0, n1, n2, origin, h, points, normals, leaf_start, leaf
     return dmax, s * fx, s * fy, s * fz, qx, qy, qz, n_eval
 
 
+@njit(cache=True)
+def _query_out(n):
+    return QueryOut(np.empty(n), np.empty((n, 6)), np.empty((n, 3)), np.empty(n, np.int8), np.empty(n, np.int32),
+                    np.empty((n, 6)))
+
+
 @njit(fastmath=True, cache=True)
-def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support):
-    cl_bound = np.empty(cl_c.shape[0])
-    visited = np.empty(cl_c.shape[0], np.int64)
-    leaf_max = np.empty(leaf_c.shape[0])
-    phi = np.empty(points.shape[0])
-    n0, n1, n2 = shape[0], shape[1], shape[2]
+def _query_range(lo, hi, H, grid, shell, clusters, params, out):
+    """Poses lo:hi of `query`, written to out (a `QueryOut`)."""
+    n_cl = clusters.centres.shape[0]
+    scratch = _QueryScratch(np.empty(n_cl), np.empty(n_cl, np.int64), np.empty(shell.leaf_centres.shape[0]),
+                            np.empty(shell.points.shape[0]))
+    dist, wrench, deepest, state, evaluated, support = out
+    d_t = params.d_t
     for i in range(lo, hi):
-        d, fx, fy, fz, qx, qy, qz, ne = _query_one(
-            H[i], grid, n0, n1, n2, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-            cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, cl_bound, visited, leaf_max, phi,
-            support[i])
+        d, fx, fy, fz, qx, qy, qz, ne = _query_one(H[i], grid, shell, clusters, params, scratch, support[i])
         dist[i] = d
         state[i] = FREE if d < 0.0 else (CONTACT if d <= d_t else INVALID)  # eq. 3.19
         wrench[i, 0] = fx
@@ -352,53 +443,38 @@ def _query_range(lo, hi, H, grid, shape, origin, spacing, points, normals, leaf_
 
 
 @njit(fastmath=True, cache=True)
-def query_serial(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t):
+def query_serial(H, grid, shell, clusters, params):
     """`query` on the calling thread (no thread-pool start: for a handful of poses)."""
-    n = H.shape[0]
-    dist = np.empty(n)
-    wrench = np.empty((n, 6))
-    deepest = np.empty((n, 3))
-    state = np.empty(n, np.int8)
-    evaluated = np.empty(n, np.int32)
-    support = np.empty((n, 6))
-    _query_range(0, n, H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-                 cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, dist, wrench, deepest,
-                 state, evaluated, support)
-    return dist, wrench, deepest, state, evaluated, support
+    out = _query_out(H.shape[0])
+    _query_range(0, H.shape[0], H, grid, shell, clusters, params, out)
+    return out
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def query(H, grid, shape, origin, spacing, points, normals, leaf_start, leaf_c, leaf_r, leaf_s,
-          cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin, deepest_tol, pressure, d_t, n_chunks):
+def query(H, grid, shell, clusters, params, n_chunks):
     """Contact queries for poses H_CD (N, 4, 4), in parallel over poses.
 
-    grid (n0 n1 n2,) float32 with shape (3,), origin (3,), spacing: the voxel
-    map of C. points, normals (P, 3): the shell of D, sorted by leaf;
-    leaf_start (L + 1,) the leaves' point offsets, leaf_c (L, 3), leaf_r,
-    leaf_s (L,); cl_leaf (K + 1,) the clusters' leaf offsets, cl_c (K, 3),
-    cl_r, cl_s (K,). pressure: the force acts at the pressure centre instead of the deepest point (see
-    `_query_one`). d_t: the invalid depth of eq. 3.19. n_chunks: the poses
-    go in this many chunks (a few per thread, as query costs vary), each with
-    its own scratch arrays. Returns dist (N,), wrench (N, 6) linear-first
-    (f, m) in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from dist;
+    grid: the voxel map of C (`Grid`). shell: the point shell of D and its
+    leaves (`Shell`), clusters: their clusters (`Clusters`). params: the
+    contact law (`QueryParams`; pressure: the force acts at the pressure
+    centre instead of the deepest point, see `_query_one`; d_t: the invalid
+    depth of eq. 3.19). n_chunks: the poses go in this many chunks (a few
+    per thread, as query costs vary), each with its own scratch arrays.
+    Returns a `QueryOut`: distance (N,), wrench (N, 6) linear-first (f, m)
+    in D, deepest (N, 3) in D, state (N,) int8 (eq. 3.19, from the distance;
     here rather than in numpy, where two `where` passes cost more than the
-    rest of the wrapper), evaluated (N,) int32 (points looked up), support (N, 6) the covariance of the
-    penetrating points about their pressure centre (see `_query_one`).
+    rest of the wrapper), evaluated (N,) int32 (points looked up), support
+    (N, 6) the covariance of the penetrating points about their pressure
+    centre (see `_query_one`).
     """
     n = H.shape[0]
-    dist = np.empty(n)
-    wrench = np.empty((n, 6))
-    deepest = np.empty((n, 3))
-    state = np.empty(n, np.int8)
-    evaluated = np.empty(n, np.int32)
-    support = np.empty((n, 6))
+    out = _query_out(n)
+    dist, wrench, deepest, state, evaluated, support = out  # a named tuple made here cannot enter the prange body
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
-        _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points, normals,
-                     leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, stiffness, cull_margin,
-                     deepest_tol, pressure, d_t, dist, wrench, deepest, state, evaluated, support)
-    return dist, wrench, deepest, state, evaluated, support
+        _query_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shell, clusters, params,
+                     QueryOut(dist, wrench, deepest, state, evaluated, support))
+    return out
 
 
 # ---------------------------------------------------------------- state only (eq. 3.19), with early exit
@@ -414,16 +490,17 @@ def _to_front(order, i):
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, g0, g1, g2):
-    """A shell point's value at grid coordinates g, bit for bit as `_query_one` computes it.
+def _point_phi(grid, limits, g0, g1, g2):
+    """A shell point's value at grid coordinates g, bit for bit as `_query_one` computes it (limits: `_grid_limits`).
 
     `_query_one` picks `_lerp` or `_phi` per leaf; for a point inside the grid
     both do the same arithmetic (the clamps are no-ops, out = 0), so the
     choice per point gives the same value.
     """
+    s0, s1, lim0, lim1, lim2 = limits
     if 0.0 < g0 < lim0 and 0.0 < g1 < lim1 and 0.0 < g2 < lim2:
-        return _lerp(grid, s0, s1, g0, g1, g2), 0.0
-    return _phi(grid, n0, n1, n2, h, g0, g1, g2)
+        return _lerp(grid.values, s0, s1, g0, g1, g2), 0.0
+    return _phi(grid, g0, g1, g2)
 
 
 @njit(inline="always", cache=True)
@@ -434,9 +511,9 @@ def _matters(bound, contact, d_t):
 
 
 @njit(fastmath=True, cache=True)
-def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
-                  rep_p, rep_r, rep_s, d_t, order, hint, cl_bound, todo):
+def _classify_one(H, grid, shell, clusters, d_t, scratch):
     """(state, n_evaluated) of one pose H_CD (4, 4): the state of `_query_one`'s distance, decided early.
+    (`Grid`, `Shell`, `Clusters`; scratch a `_ClassifyScratch`.)
 
     The state depends only on the largest shell-point value M, and only on
     M < 0, 0 <= M <= d_t or M > d_t: INVALID as soon as one point is deeper
@@ -467,9 +544,13 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
       (deepest points first), leaf by leaf, point by point, until the state
       is decided.
     """
-    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
-    s0, s1, lim0, lim1, lim2 = _grid_limits(n0, n1, n2)
-    n_cl = cl_r.shape[0]
+    points, leaf_start, leaf_c, leaf_r, leaf_s = (shell.points, shell.leaf_start, shell.leaf_centres,
+                                                  shell.leaf_radii, shell.leaf_slack)
+    cl_leaf, rep_p, rep_r, rep_s = clusters.leaves, clusters.rep_points, clusters.rep_radii, clusters.rep_slack
+    order, hint, cl_bound, todo = scratch
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, grid)
+    limits = _grid_limits(grid)
+    n_cl = rep_r.shape[0]
 
     contact = False  # a point >= 0 was found
     n_eval = 0
@@ -478,7 +559,7 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
         if j < 0:
             break
         x, y, z = points[j, 0], points[j, 1], points[j, 2]
-        v = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+        v = _point_phi(grid, limits, a00 * x + a01 * y + a02 * z + b0,
                        a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)[0]
         n_eval += 1
         if v > d_t:
@@ -490,7 +571,7 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
     for kk in range(n_cl):  # phase 1: the representatives
         k = order[kk]
         x, y, z = rep_p[k, 0], rep_p[k, 1], rep_p[k, 2]
-        v, out = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+        v, out = _point_phi(grid, limits, a00 * x + a01 * y + a02 * z + b0,
                             a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)
         if v > d_t:
             _to_front(order, kk)
@@ -524,13 +605,13 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
             continue
         for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
             x, y, z = leaf_c[leaf, 0], leaf_c[leaf, 1], leaf_c[leaf, 2]
-            v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+            v, out = _phi(grid, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
                           a20 * x + a21 * y + a22 * z + b2)
             if not _matters(v + leaf_s[leaf] + min(out, leaf_r[leaf]), contact, d_t):
                 continue
             for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
                 x, y, z = points[j, 0], points[j, 1], points[j, 2]
-                v = _point_phi(grid, n0, n1, n2, s0, s1, h, lim0, lim1, lim2, a00 * x + a01 * y + a02 * z + b0,
+                v = _point_phi(grid, limits, a00 * x + a01 * y + a02 * z + b0,
                                a10 * x + a11 * y + a12 * z + b1, a20 * x + a21 * y + a22 * z + b2)[0]
                 if v > d_t:  # j goes first in phase 0 next time (it was not there: it is > d_t only now)
                     for i in range(hint.shape[0] - 1, 0, -1):
@@ -543,70 +624,65 @@ def _classify_one(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, le
 
 
 @njit(fastmath=True, cache=True)
-def _classify_range(lo, hi, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
-                    cl_r, rep_p, rep_r, rep_s, d_t, state, evaluated):
-    n_cl = cl_r.shape[0]
-    order = np.arange(n_cl)  # phase-1 order, adapted over the chunk's poses
-    hint = np.full(N_HINTS, -1, np.int64)  # phase-0 points, adapted over the chunk's poses
-    cl_bound = np.empty(n_cl)
-    todo = np.empty(n_cl, np.int64)
-    n0, n1, n2 = shape[0], shape[1], shape[2]
+def _classify_range(lo, hi, H, grid, shell, clusters, d_t, state, evaluated):
+    """Poses lo:hi of `classify`, written to state and evaluated."""
+    n_cl = clusters.rep_radii.shape[0]
+    scratch = _ClassifyScratch(np.arange(n_cl),  # phase-1 order, adapted over the chunk's poses
+                               np.full(N_HINTS, -1, np.int64),  # phase-0 points, adapted over the chunk's poses
+                               np.empty(n_cl), np.empty(n_cl, np.int64))
     for i in range(lo, hi):
-        st, ne = _classify_one(H[i], grid, n0, n1, n2, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s,
-                               cl_leaf, cl_r, rep_p, rep_r, rep_s, d_t, order, hint, cl_bound, todo)
+        st, ne = _classify_one(H[i], grid, shell, clusters, d_t, scratch)
         state[i] = st
         evaluated[i] = ne
 
 
 @njit(fastmath=True, cache=True)
-def classify_serial(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
-                    rep_p, rep_r, rep_s, d_t):
+def classify_serial(H, grid, shell, clusters, d_t):
     """`classify` on the calling thread (for a handful of poses)."""
     n = H.shape[0]
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
-    _classify_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
-                    rep_p, rep_r, rep_s, d_t, state, evaluated)
+    _classify_range(0, n, H, grid, shell, clusters, d_t, state, evaluated)
     return state, evaluated
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def classify(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r,
-             rep_p, rep_r, rep_s, d_t, n_chunks):
+def classify(H, grid, shell, clusters, d_t, n_chunks):
     """Contact state (N,) int8 (FREE, CONTACT, INVALID; eq. 3.19) of poses H_CD (N, 4, 4), in parallel.
 
-    Arguments as in `query`; rep_p (K, 3) each cluster's representative
-    point, rep_r, rep_s (K,) its radius (largest distance to the cluster's
-    points) and slack. Returns state and evaluated (N,) int32 (points looked
-    up). The state does not depend on n_chunks (nor on the order of the
-    poses): only the search order adapts.
+    Arguments as in `query` (d_t: the invalid depth); of the clusters it
+    reads the leaves and the representatives (`Clusters.rep_points`, each
+    cluster's representative point, with its radius, the largest distance to
+    the cluster's points, and slack). Returns state and evaluated (N,) int32
+    (points looked up). The state does not depend on n_chunks (nor on the
+    order of the poses): only the search order adapts.
     """
     n = H.shape[0]
     state = np.empty(n, np.int8)
     evaluated = np.empty(n, np.int32)
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
-        _classify_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
-                        leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_r, rep_p, rep_r, rep_s, d_t, state, evaluated)
+        _classify_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shell, clusters, d_t, state, evaluated)
     return state, evaluated
 
 
 @njit(fastmath=True, cache=True)
-def shell_depths(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, threshold):
+def shell_depths(H, grid, shell, threshold):
     """phi (P,) of every shell point at one pose H_CD (4, 4); -inf in leaves whose bound is below threshold."""
-    n0, n1, n2 = shape[0], shape[1], shape[2]
-    ih = 1.0 / spacing
+    points, leaf_start, leaf_c, leaf_r, leaf_s = (shell.points, shell.leaf_start, shell.leaf_centres,
+                                                  shell.leaf_radii, shell.leaf_slack)
+    ih = 1.0 / grid.spacing
     phi = np.full(points.shape[0], -np.inf)
     A = H[:3, :3] * ih
-    b = (H[:3, 3] - origin) * ih
+    b = (H[:3, 3] - grid.origin) * ih
     for leaf in range(leaf_c.shape[0]):
         g = A @ leaf_c[leaf] + b
-        v, out = _phi(grid, n0, n1, n2, spacing, g[0], g[1], g[2])
+        v, out = _phi(grid, g[0], g[1], g[2])
         if v + leaf_s[leaf] + min(out, leaf_r[leaf]) < threshold:
             continue
         for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
             g = A @ points[j] + b
-            phi[j] = _phi(grid, n0, n1, n2, spacing, g[0], g[1], g[2])[0]
+            phi[j] = _phi(grid, g[0], g[1], g[2])[0]
     return phi
 
 
@@ -663,8 +739,7 @@ def poisson_thin(candidates, radius, lo):
 
 
 @njit(fastmath=True, cache=True)
-def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c,
-                      cl_r, cl_s, band, fill, index, depth, start):
+def _contact_set_pose(H, grid, shell, clusters, band, fill, index, depth, start):
     """One pose H_CD (4, 4) of `contact_sets`: shell points with phi > -band, in shell order.
 
     fill False: only the number of points in the leaves whose bound reaches -band (an upper bound on the
@@ -673,18 +748,21 @@ def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c
     bound (phi at its centre + slack + min(out, radius), as in `_query_one`) is below -band holds no point of
     the set, so skipping it changes nothing (`shell_depths` skips the same leaves).
     """
-    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, origin, h)
+    points, leaf_start, leaf_c, leaf_r, leaf_s = (shell.points, shell.leaf_start, shell.leaf_centres,
+                                                  shell.leaf_radii, shell.leaf_slack)
+    cl_leaf, cl_c, cl_r, cl_s = clusters.leaves, clusters.centres, clusters.radii, clusters.slack
+    a00, a01, a02, b0, a10, a11, a12, b1, a20, a21, a22, b2 = _grid_map(H, grid)
     thr = -band
     m = 0
     for k in range(cl_c.shape[0]):
         x, y, z = cl_c[k, 0], cl_c[k, 1], cl_c[k, 2]
-        v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+        v, out = _phi(grid, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
                       a20 * x + a21 * y + a22 * z + b2)
         if v + cl_s[k] + min(out, cl_r[k]) < thr:
             continue
         for leaf in range(cl_leaf[k], cl_leaf[k + 1]):
             x, y, z = leaf_c[leaf, 0], leaf_c[leaf, 1], leaf_c[leaf, 2]
-            v, out = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+            v, out = _phi(grid, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
                           a20 * x + a21 * y + a22 * z + b2)
             if v + leaf_s[leaf] + min(out, leaf_r[leaf]) < thr:
                 continue
@@ -693,7 +771,7 @@ def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c
                 continue
             for j in range(leaf_start[leaf], leaf_start[leaf + 1]):
                 x, y, z = points[j, 0], points[j, 1], points[j, 2]
-                v = _phi(grid, n0, n1, n2, h, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
+                v = _phi(grid, a00 * x + a01 * y + a02 * z + b0, a10 * x + a11 * y + a12 * z + b1,
                          a20 * x + a21 * y + a22 * z + b2)[0]
                 if v > thr:
                     index[start + m] = j
@@ -703,12 +781,10 @@ def _contact_set_pose(H, grid, n0, n1, n2, origin, h, points, leaf_start, leaf_c
 
 
 @njit(fastmath=True, cache=True)
-def _contact_set_range(lo, hi, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
-                       cl_c, cl_r, cl_s, band, fill, slot, index, depth, count):
-    n0, n1, n2 = shape[0], shape[1], shape[2]
+def _contact_set_range(lo, hi, H, grid, shell, clusters, band, fill, slot, index, depth, count):
+    """Poses lo:hi of one pass of `contact_sets`: count[i] from `_contact_set_pose` with start slot[i]."""
     for i in range(lo, hi):
-        count[i] = _contact_set_pose(H[i], grid, n0, n1, n2, origin, spacing, points, leaf_start, leaf_c, leaf_r,
-                                     leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, fill, index, depth, slot[i])
+        count[i] = _contact_set_pose(H[i], grid, shell, clusters, band, fill, index, depth, slot[i])
 
 
 @njit(cache=True)
@@ -734,27 +810,23 @@ def _compact(slot, count, index, depth):
 
 
 @njit(fastmath=True, cache=True)
-def contact_sets_serial(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c,
-                        cl_r, cl_s, band):
+def contact_sets_serial(H, grid, shell, clusters, band):
     """`contact_sets` on the calling thread (for a handful of poses)."""
     n = H.shape[0]
     count = np.empty(n, np.int64)
     scratch_i = np.empty(0, np.int64)
     scratch_d = np.empty(0)
     zero = np.zeros(n, np.int64)
-    _contact_set_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
-                       cl_c, cl_r, cl_s, band, False, zero, scratch_i, scratch_d, count)
+    _contact_set_range(0, n, H, grid, shell, clusters, band, False, zero, scratch_i, scratch_d, count)
     slot = _slots(count)
     index = np.empty(slot[n], np.int64)
     depth = np.empty(slot[n])
-    _contact_set_range(0, n, H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf,
-                       cl_c, cl_r, cl_s, band, True, slot, index, depth, count)
+    _contact_set_range(0, n, H, grid, shell, clusters, band, True, slot, index, depth, count)
     return _compact(slot, count, index, depth)
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def contact_sets(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r,
-                 cl_s, band, n_chunks):
+def contact_sets(H, grid, shell, clusters, band, n_chunks):
     """Contact sets of poses H_CD (N, 4, 4): the shell points with phi > -band, in parallel over poses.
 
     Arguments as in `query` (band >= 0, a length). Two passes: the first counts the points of the leaves
@@ -772,16 +844,14 @@ def contact_sets(H, grid, shape, origin, spacing, points, leaf_start, leaf_c, le
     zero = np.zeros(n, np.int64)
     n_chunks = max(1, min(n, n_chunks))
     for c in prange(n_chunks):
-        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
-                           leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, False, zero,
+        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shell, clusters, band, False, zero,
                            scratch_i, scratch_d, count)
     slot = _slots(count)
     index = np.empty(slot[n], np.int64)
     depth = np.empty(slot[n])
     for c in prange(n_chunks):
-        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shape, origin, spacing, points,
-                           leaf_start, leaf_c, leaf_r, leaf_s, cl_leaf, cl_c, cl_r, cl_s, band, True, slot, index,
-                           depth, count)
+        _contact_set_range(c * n // n_chunks, (c + 1) * n // n_chunks, H, grid, shell, clusters, band, True, slot,
+                           index, depth, count)
     return _compact(slot, count, index, depth)
 
 

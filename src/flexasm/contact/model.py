@@ -130,32 +130,56 @@ class ContactModel:
                 raise ConfigError(f"ContactModel.{name}", v, "must be a non-negative finite length in metres")
         if application not in APPLICATIONS:
             raise ConfigError("ContactModel.application", application, f"must be one of {', '.join(APPLICATIONS)}")
-        self.application = application
         self.voxelmap = voxelmap_C
         self.pointshell = pointshell_D
-        self.stiffness = float(stiffness)
-        self.d_t = float(d_t)
-        self.cull_margin = float(cull_margin)
-        self.deepest_tol = float(deepest_tol)
         self.num_threads = num_threads
-        self.leaf_slack = cluster_slack(voxelmap_C, pointshell_D.leaf_radii)
-        self.cluster_slack = cluster_slack(voxelmap_C, pointshell_D.cluster_radii)
-        rep, self.rep_radii = cluster_representatives(pointshell_D)  # for `classify`
-        self.rep_points = np.ascontiguousarray(pointshell_D.points[rep])
-        self.rep_slack = cluster_slack(voxelmap_C, self.rep_radii)
+        ps = pointshell_D
+        rep, rep_radii = cluster_representatives(ps)  # for `classify`
+        # the kernels' arguments, built once (the settings below read from them)
+        self._params = kernels.QueryParams(float(stiffness), float(cull_margin), float(deepest_tol),
+                                           application == "pressure", float(d_t))
+        self._shell = kernels.Shell(ps.points, ps.normals, ps.leaf_start, ps.leaf_centres, ps.leaf_radii,
+                                    cluster_slack(voxelmap_C, ps.leaf_radii))
+        self._clusters = kernels.Clusters(ps.cluster_leaves, ps.cluster_centres, ps.cluster_radii,
+                                          cluster_slack(voxelmap_C, ps.cluster_radii),
+                                          np.ascontiguousarray(ps.points[rep]), rep_radii,
+                                          cluster_slack(voxelmap_C, rep_radii))
         if expected_clearance is not None:
             check_resolution(voxelmap_C.spacing, expected_clearance)
+
+    # ------------------------------------------------------------ settings (read-only: the kernels hold them)
+
+    @property
+    def stiffness(self) -> float:
+        """N/m, k_C of eq. 3.18."""
+        return self._params.stiffness
+
+    @property
+    def d_t(self) -> float:
+        """m, the invalid depth of eq. 3.19."""
+        return self._params.d_t
+
+    @property
+    def cull_margin(self) -> float:
+        """m; distances are exact from -cull_margin up."""
+        return self._params.cull_margin
+
+    @property
+    def deepest_tol(self) -> float:
+        """m; points within this of the deepest share Q."""
+        return self._params.deepest_tol
+
+    @property
+    def application(self) -> str:
+        """Where the contact force acts: "deepest" or "pressure" (module doc)."""
+        return "pressure" if self._params.pressure else "deepest"
 
     # ------------------------------------------------------------ queries
 
     def query(self, H_CD) -> ContactResult:
         """Distance, wrench (eq. 3.18), state (eq. 3.19) and deepest point for poses H_CD (N, 4, 4) or (4, 4)."""
         H, single = _poses(H_CD)
-        vm, ps = self.voxelmap, self.pointshell
-        args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.normals, ps.leaf_start,
-                ps.leaf_centres, ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres,
-                ps.cluster_radii, self.cluster_slack, self.stiffness, self.cull_margin, self.deepest_tol,
-                self.application == "pressure", self.d_t)
+        args = (H, self.voxelmap.kernel_grid, self._shell, self._clusters, self._params)
         if len(H) < _SERIAL_BELOW:
             dist, wrench, deepest, state, evaluated, s6 = kernels.query_serial(*args)
         else:
@@ -181,10 +205,7 @@ class ContactModel:
     def _classify(self, H_CD) -> tuple[np.ndarray, np.ndarray]:
         """(state, evaluated): `classify` and the number of points it looked up per pose (tests, benchmarks)."""
         H, single = _poses(H_CD)
-        vm, ps = self.voxelmap, self.pointshell
-        args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.leaf_start, ps.leaf_centres,
-                ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_radii, self.rep_points, self.rep_radii,
-                self.rep_slack, self.d_t)
+        args = (H, self.voxelmap.kernel_grid, self._shell, self._clusters, self.d_t)
         if len(H) < _SERIAL_BELOW:
             state, evaluated = kernels.classify_serial(*args)
         else:
@@ -207,10 +228,9 @@ class ContactModel:
         H, single = _poses(H_CD)
         if not single:
             raise ConfigError("H_CD", H.shape, "contact_set takes one pose (4, 4)")
-        vm, ps = self.voxelmap, self.pointshell
-        phi = kernels.shell_depths(H[0], vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.leaf_start,
-                                   ps.leaf_centres, ps.leaf_radii, self.leaf_slack, -band)
+        phi = kernels.shell_depths(H[0], self.voxelmap.kernel_grid, self._shell, -band)
         sel = phi > -band
+        ps = self.pointshell
         return ps.points[sel], ps.normals[sel], phi[sel]
 
     def contact_sets(self, H_CD, band: float | None = None
@@ -225,15 +245,13 @@ class ContactModel:
         if not (math.isfinite(band) and band >= 0):
             raise ConfigError("contact_sets.band", band, "must be a non-negative length in metres")
         H, _ = _poses(H_CD)
-        vm, ps = self.voxelmap, self.pointshell
-        args = (H, vm.grid, vm.grid_shape, vm.origin, vm.spacing, ps.points, ps.leaf_start, ps.leaf_centres,
-                ps.leaf_radii, self.leaf_slack, ps.cluster_leaves, ps.cluster_centres, ps.cluster_radii,
-                self.cluster_slack, band)
+        args = (H, self.voxelmap.kernel_grid, self._shell, self._clusters, band)
         if len(H) < _SERIAL_BELOW:
             index, depth, offsets = kernels.contact_sets_serial(*args)
         else:
             with threads(self.num_threads):
                 index, depth, offsets = kernels.contact_sets(*args, 8 * numba.get_num_threads())
+        ps = self.pointshell
         return ps.points[index], ps.normals[index], depth, offsets
 
 

@@ -17,6 +17,7 @@ every grid point: its inside may leak out through a hole.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -90,14 +91,16 @@ class VoxelMap:
     def shape(self) -> tuple[int, int, int]:
         return self.values.shape
 
-    @property
-    def grid(self) -> np.ndarray:
-        """values flattened (C order, a view), as the kernels take them."""
-        return self.values.reshape(-1)
+    @functools.cached_property
+    def kernel_grid(self) -> kernels.Grid:
+        """The map as the kernels take it: values flattened (C order, a view), shape, origin, spacing."""
+        n0, n1, n2 = (int(n) for n in self.values.shape)
+        return kernels.Grid(self.values.reshape(-1), n0, n1, n2, self.origin, float(self.spacing))
 
-    @property
-    def grid_shape(self) -> np.ndarray:
-        return np.array(self.values.shape, dtype=np.int64)
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("kernel_grid", None)  # a view of values: pickled, it would be a second copy
+        return state
 
     @property
     def n_voxels(self) -> int:
@@ -118,7 +121,7 @@ class VoxelMap:
         p = np.ascontiguousarray(points_C, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3:
             raise ConfigError("points_C", p.shape, "expected shape (M, 3)")
-        return kernels.sdf_at_points(self.grid, self.grid_shape, self.origin, self.spacing, p)
+        return kernels.sdf_at_points(self.kernel_grid, p)
 
     # ------------------------------------------------------------ building
 
