@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import pickle
 from pathlib import Path
 
 import igl
@@ -154,6 +155,21 @@ def test_sdf_lookup_matches_reference(round_model):
     np.testing.assert_allclose(vm.distance(P), reference.sdf(vm.values, vm.origin, vm.spacing, P), atol=1e-9)
     outside = np.any((P < lo) | (P > hi), axis=1)
     assert outside.any() and np.all(vm.distance(P[outside]) < -vm.band + 1e-9)  # "far outside", a bound
+
+
+def test_kernel_arguments_are_built_once_and_read_only(round_model):
+    """The voxel map's `Grid` is made once, a view of its values; a pickled map leaves it out and answers the
+    same; the settings the model's kernel tuples hold cannot be changed behind them."""
+    vm = round_model.voxelmap
+    assert vm.kernel_grid is vm.kernel_grid and np.shares_memory(vm.kernel_grid.values, vm.values)
+    assert (vm.kernel_grid.n0, vm.kernel_grid.n1, vm.kernel_grid.n2) == vm.shape
+    P = np.random.default_rng(6).uniform(*vm.bounds, size=(100, 3))
+    copy = pickle.loads(pickle.dumps(vm))
+    assert "kernel_grid" not in copy.__dict__
+    np.testing.assert_array_equal(copy.distance(P), vm.distance(P))
+    for name in ("stiffness", "d_t", "cull_margin", "deepest_tol", "application"):
+        with pytest.raises(AttributeError):
+            setattr(round_model, name, getattr(round_model, name))
 
 
 def test_contact_set_matches_reference(round_model):

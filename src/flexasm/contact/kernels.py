@@ -1,9 +1,11 @@
-"""Compiled kernels of the contact model (numba). Plain arrays in, plain arrays out.
+"""Compiled kernels of the contact model (numba). Arrays in, arrays out.
 
-The arrays travel in named tuples, built once with the objects they describe:
-`Grid` (the voxel map, `VoxelMap.kernel_grid`), `Shell` (the point shell and
-its leaves) and `Clusters` (the clusters of leaves and their representatives)
-of a `ContactModel`, and `QueryParams` (its contact law and tolerances).
+The arrays travel in named tuples (`typing.NamedTuple`: numba takes them as
+arguments, and caches the kernels compiled for them), built once with the
+objects they describe: `Grid` (the voxel map, `VoxelMap.kernel_grid`),
+`Shell` (the point shell and its leaves) and `Clusters` (the clusters of
+leaves and their representatives) of a `ContactModel`, and `QueryParams`
+(its contact law and tolerances).
 
 Precision: the voxel grid is float32 (4 bytes a grid point; the distances it
 holds are accurate to ~1e-8 m, far below a voxel); everything else is float64
@@ -50,7 +52,7 @@ class Grid(NamedTuple):
     """The voxel map of C: values[(i * n1 + j) * n2 + k] is the signed distance at origin + spacing * (i, j, k)."""
 
     values: np.ndarray  # (n0 n1 n2,) float32 m, positive inside C
-    n0: int  # grid points per axis (scalars: a tuple inside a named tuple cannot enter a prange body)
+    n0: int  # grid points per axis (three scalars: numba cannot pass a tuple inside a named tuple to a prange body)
     n1: int
     n2: int
     origin: np.ndarray  # (3,) m, frame C
@@ -116,6 +118,7 @@ class _ClassifyScratch(NamedTuple):
     hint: np.ndarray  # (N_HINTS,) int64, phase-0 points (-1: none)
     cl_bound: np.ndarray  # (K,) the clusters' bounds
     todo: np.ndarray  # (K,) int64, phase-2 clusters
+
 
 # ---------------------------------------------------------------- grid lookup
 
