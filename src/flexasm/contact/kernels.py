@@ -513,7 +513,7 @@ def _matters(bound, contact, d_t):
     return bound > d_t or (not contact and bound >= 0.0)
 
 
-@njit(fastmath=True, cache=True)
+@njit(inline="always", fastmath=True, cache=True)  # a call per pose, passing the tuples' arrays, costs ~1 % here
 def _classify_one(H, grid, shell, clusters, d_t, scratch):
     """(state, n_evaluated) of one pose H_CD (4, 4): the state of `_query_one`'s distance, decided early.
     (`Grid`, `Shell`, `Clusters`; scratch a `_ClassifyScratch`.)
