@@ -282,9 +282,8 @@ def test_the_point_the_skills_steer_by_is_the_weighted_mean_and_its_pose():
     X = np.concatenate([rng.normal([0.0, 3e-3, 0.0], 0.3e-3, (120, 3)), rng.normal([0.0, -3e-3, 0.0], 0.3e-3, (80, 3))])
     est = Estimator.create(RobotModel.iiwa14(), np.eye(4), H, contact, EstimatorConfig(n=200), np.random.default_rng(0))
     est.filter.X = X.copy()
-    assert abs(est.point()[1] - 0.6e-3) < 0.2e-3
-    np.testing.assert_array_equal(est.point(), est.mean())
-    assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.point()[1])) < 1e-9
+    assert abs(est.mean()[1] - 0.6e-3) < 0.2e-3
+    assert abs(est.H_BC_hat()[1, 3] - (H[1, 3] + est.mean()[1])) < 1e-9
 
 
 def test_projection_moves_the_estimate_out_of_the_penetration_the_measured_force_explains():

@@ -38,6 +38,7 @@ class ConfigError(FlexasmError):
     def __init__(self, field: str, value, problem: str):
         self.field = field
         self.value = value
+        self.problem = problem
         super().__init__(f"{field}={value!r}: {problem}")
 
 

@@ -53,9 +53,10 @@ Length = Annotated[float, MM]  # m
 Angle = Annotated[float, DEG]  # rad
 Speed = Annotated[float, MM_S]  # m/s
 Lengths = Annotated[tuple[float, ...], MM]  # m, per axis
+LengthPerAngle = Annotated[float, MM_PER_DEG]  # m/rad
 Angles = Annotated[tuple[float, ...], DEG]  # rad, per axis
 
-_STRICT = ConfigDict(extra="forbid", arbitrary_types_allowed=False)
+_STRICT = ConfigDict(extra="forbid")
 
 
 def _unit_of(tp) -> Unit | None:
@@ -97,20 +98,22 @@ def _fields(cls) -> dict[str, tuple[str, Any, Unit | None]]:
     return out
 
 
-def _to_file(value, unit: Unit | None):
+def _convert(value, unit: Unit | None, to_si: bool):
+    """A value (or a tuple of values) from file units to SI, or back."""
     if unit is None or value is None:
         return value
+    f = unit.to_si if to_si else unit.to_file
     if isinstance(value, (tuple, list)):
-        return tuple(unit.to_file(float(v)) for v in value)
-    return unit.to_file(float(value))
+        return tuple(f(float(v)) for v in value)
+    return f(float(value))
+
+
+def _to_file(value, unit: Unit | None):
+    return _convert(value, unit, to_si=False)
 
 
 def _to_si(value, unit: Unit | None):
-    if unit is None or value is None:
-        return value
-    if isinstance(value, (tuple, list)):
-        return tuple(unit.to_si(float(v)) for v in value)
-    return unit.to_si(float(value))
+    return _convert(value, unit, to_si=True)
 
 
 @functools.cache
@@ -180,7 +183,7 @@ def overlay(base, model: BaseModel, path: str = ""):
         file_key = next((k for k, (n, _, _) in fields.items() if n == e.field), e.field)
         unit = fields[file_key][2] if file_key in fields else None
         value = _to_file(e.value, unit) if isinstance(e.value, (int, float, tuple, list)) else e.value
-        problem = str(e).split(": ", 1)[-1]
+        problem = e.problem
         if unit is not None:
             problem = problem.replace(f" in {unit.si}", f" in {unit.file}")
         raise ConfigError(_where(path, file_key), value, problem) from None
@@ -211,5 +214,5 @@ def to_file(obj) -> dict:
     return out
 
 
-__all__ = ["Angle", "Angles", "DEG", "Length", "Lengths", "MM", "MM_PER_DEG", "MM_S", "Speed", "Unit", "file_model",
-           "describe", "file_schema", "from_file", "overlay", "to_file"]
+__all__ = ["Angle", "Angles", "DEG", "Length", "LengthPerAngle", "Lengths", "MM", "MM_PER_DEG", "MM_S", "Speed",
+           "Unit", "describe", "file_model", "file_schema", "from_file", "overlay", "to_file"]

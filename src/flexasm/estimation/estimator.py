@@ -157,13 +157,9 @@ class Estimator:
         f.X = np.concatenate([kept, fresh])
         f.log_w = np.full(f.n, -np.log(f.n))
 
-    def point(self) -> np.ndarray:
-        """The state the skills steer by: the weighted mean (`mean`)."""
-        return self.mean()
-
     def H_BC_hat(self) -> np.ndarray:
-        """ESTIMATEPARTPOSE: the estimated pose of the environment part in B (of `point()`)."""
-        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.point()[None])[0]
+        """ESTIMATEPARTPOSE: the estimated pose of the environment part in B (of the weighted mean)."""
+        return np.linalg.inv(self.evaluator.H_CbarB) @ self.evaluator.state.H_CbarC(self.mean()[None])[0]
 
     def H_BC_particles(self) -> np.ndarray:
         """(N, 4, 4) hole poses of the particles, for the locally guided generator."""

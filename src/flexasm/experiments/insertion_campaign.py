@@ -61,10 +61,6 @@ class Case:
         cfg = replace(cfg, estimator=replace(cfg.estimator, **self.estimator), **self.overrides)
         return cfg, sc.uncertainty
 
-    @property
-    def strategy(self) -> str:
-        return self.settings()[0].strategy
-
 
 def smoke(cases: list[Case], timeout_s: float = 3.0) -> list[Case]:
     """The first case with a short time budget: the test suite's check that the campaign runs end to end."""

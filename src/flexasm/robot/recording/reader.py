@@ -286,12 +286,20 @@ def _detection_labels(table: pa.Table, K: int, path: Path) -> np.ndarray:
     return np.array(col.fill_null("hole").to_pylist(), dtype=object)
 
 
-def _load_ground_truth(path: Path) -> dict[str, np.ndarray] | None:
+def _timed_table(path: Path) -> tuple[pa.Table, np.ndarray] | None:
+    """An optional table of the recording and its checked time column; None if the file is absent."""
     if not path.exists():
         return None
     table = _read_parquet(path)
     t = _float_column(table, "t", path)
     _check_time_column(t, path, strict=False)
+    return table, t
+
+
+def _load_ground_truth(path: Path) -> dict[str, np.ndarray] | None:
+    if (timed := _timed_table(path)) is None:
+        return None
+    table, t = timed
     G = t.shape[0]
     gt: dict[str, np.ndarray] = {"t": _frozen(t)}
     for name in ("H_BC", "H_BD"):
@@ -305,11 +313,9 @@ def _load_ground_truth(path: Path) -> dict[str, np.ndarray] | None:
 
 
 def _load_commands(path: Path) -> list[tuple[float, ImpedanceCommand]] | None:
-    if not path.exists():
+    if (timed := _timed_table(path)) is None:
         return None
-    table = _read_parquet(path)
-    t = _float_column(table, "t", path)
-    _check_time_column(t, path, strict=False)
+    table, t = timed
     N = t.shape[0]
     H = np.stack([_float_column(table, c, path) for c in pose_columns("H_BD")], axis=1).reshape(N, 4, 4)
     K = np.stack([_float_column(table, c, path) for c in STIFFNESS_COLUMNS], axis=1)

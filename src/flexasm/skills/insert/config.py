@@ -11,11 +11,7 @@ from flexasm.errors import (ConfigError, check_fraction, check_in, check_integer
                             check_optional_nonnegative, check_optional_positive, check_positive)
 from flexasm.estimation.config import EstimatorConfig, Resampling, Search, Touch
 from flexasm.robot.interface import Oscillation
-from typing import Annotated
-
-from flexasm.settings import MM_PER_DEG, Angle, Length, Lengths, Speed
-
-MPerRad = Annotated[float, MM_PER_DEG]  # m/rad
+from flexasm.settings import Angle, Length, LengthPerAngle, Lengths, Speed
 
 Strategy = Literal["tilt-and-align", "locally-guided", "combined"]
 STRATEGIES: tuple[str, ...] = ("tilt-and-align", "locally-guided", "combined")
@@ -92,8 +88,6 @@ class Control:
     max_linear_velocity: Speed = 0.02
 
     def __post_init__(self):
-        if isinstance(self.oscillation, dict):
-            object.__setattr__(self, "oscillation", Oscillation(**self.oscillation))
         if not isinstance(self.oscillation, Oscillation):
             raise ConfigError("oscillation", self.oscillation, "must be {amplitude: [6 x N, Nm], frequency: [6 x Hz]}")
         check_positive(self, "command_rate_hz", "max_linear_velocity")
@@ -134,7 +128,7 @@ class LocalStep:
     """The locally guided step (Alg. 7, Publication 5, which gives no values for r_m and f)."""
 
     r_m: Length = 5e-3  # bounds the step of one command (5 mm at 5 Hz is 25 mm/s, about the arm's 20 mm/s)
-    f: MPerRad = 0.05  # m/rad: weighs 1 deg like 0.9 mm
+    f: LengthPerAngle = 0.05  # m/rad: weighs 1 deg like 0.9 mm
     # N: until the measured contact force first exceeds this in an attempt, the part moves straight towards
     # the estimated goal, at most r_m per command (Publication 5: "the peg moves down ... before
     # contacting"); above the force the joint-torque noise alone explains (docs/decisions.md, "Approach

@@ -101,7 +101,7 @@ def retry(s: RunState):
     s.counts.retries += 1
     est = s.est
     if est.exclusions is not None:
-        est.exclusions.add(est.evaluator.state.position(est.point()[None])[0, :2], cfg.retry.exclusion)
+        est.exclusions.add(est.evaluator.state.position(est.mean()[None])[0, :2], cfg.retry.exclusion)
     lift = s.H_BD.copy()
     lift[:3, 3] += cfg.retry.retreat * s.H_BC_hat[:3, 2]  # up the estimated hole axis
     targets = [lift]

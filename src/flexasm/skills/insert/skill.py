@@ -15,6 +15,7 @@ phases (`phases`: follow, retreat, check by feel) and ordered end conditions
 
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 import numpy as np
@@ -133,7 +134,8 @@ class InsertPart(Skill):
         watches): what the kernels are compiled for does not depend on the values."""
         rm = self.robot_model
         finite = np.isfinite(rm.q_min) & np.isfinite(rm.q_max)
-        q = np.where(finite, 0.5 * (np.where(finite, rm.q_min, 0.0) + np.where(finite, rm.q_max, 0.0)), 0.0)
+        q = np.zeros(rm.n_joints)
+        q[finite] = 0.5 * (rm.q_min[finite] + rm.q_max[finite])
         zero = np.zeros(rm.n_joints)
         return Measurement(t=0.0, q=q, dq=zero, tau_ext=zero, frame_t=0.0 if self.camera is not None else None)
 
@@ -167,13 +169,13 @@ class InsertPart(Skill):
         s = self._start(robot, mode)
         ending = None
         while ending is None:
-            c0 = s.clock()
+            c0 = time.perf_counter()
             s.phase = s.phase.advance(s)
             s.filter_step()
             s.locate()
             s.phase.before_command(s)
             s.command()
-            s.record(s.clock() - c0)
+            s.record(time.perf_counter() - c0)
             if progress is not None:
                 progress(s.progress_line())
             s.track_progress()

@@ -3,7 +3,6 @@ the phases and the end conditions read and change."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -15,6 +14,7 @@ from flexasm.geometry.symmetry import tilt_and_turn
 from flexasm.motion.adaptive import AdaptivePathExecutor, LocallyGuidedGenerator
 from flexasm.robot.interface import ImpedanceCommand, Measurement, RobotInterface, RobotStatus
 from flexasm.skills.base import SkillMode
+from flexasm.skills.insert.phases import Follow
 
 if TYPE_CHECKING:
     from flexasm.skills.insert.phases import Phase
@@ -130,8 +130,6 @@ class RunState:
 
     def judge(self) -> None:
         """Whether the estimate says the goal is reached, and a check's verdict (which decides instead)."""
-        from flexasm.skills.insert.phases import Follow
-
         cfg = self.cfg
         self.check_passed = self.check_failed = ""
         self.at_goal = (isinstance(self.phase, Follow) and self.mode is not SkillMode.OBSERVE
@@ -176,8 +174,6 @@ class RunState:
         tr.histograms.append(np.stack([np.histogram(X[:, j], bins=tr.hist_edges[j])[0] for j in range(X.shape[1])]))
 
     def progress_line(self) -> dict:
-        from flexasm.skills.insert.phases import Follow
-
         phase = self.phase.label
         if isinstance(self.phase, Follow):
             phase = f"path point {self.exe.l + 1}/{len(self.skill.path)}"
@@ -191,10 +187,6 @@ class RunState:
 
     def next_measurement(self) -> None:
         self.m = self.robot.measure()
-
-    @staticmethod
-    def clock() -> float:
-        return time.perf_counter()
 
     @property
     def status(self) -> RobotStatus:
