@@ -306,3 +306,19 @@ def test_asap_beam_has_a_feasible_sequence():
         node = set(s.moving) | set(s.fixed)
         for cross, upright in (("0", "2"), ("1", "3")):
             assert cross not in node or upright in node
+
+
+@pytest.mark.parametrize("name", ["l-shape", "t-shape"])
+def test_slot_nuts_go_in_before_the_bracket_over_their_slot(name):
+    """The nut tool's blade leaves the slot through its opening, where the bracket's foot lies once it is
+    placed: each nut joins while its connection's bracket is not yet on the fixed side; the tool's
+    volume along the joining motion is clear of the fixed side (grasps.TOOL_BOXES)."""
+    p = load_product(name)
+    r = plan(p)
+    assert r.feasible, r.blocking
+    bracket_of = {c.nut: c.bracket for c in p.connections}
+    nut_steps = [s for s in r.steps if s.moving[0] in bracket_of]
+    assert nut_steps
+    for s in nut_steps:
+        assert bracket_of[s.moving[0]] not in s.fixed, (s.step, s.moving, s.fixed)
+        assert s.tool == "nut_tool"

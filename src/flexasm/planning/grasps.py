@@ -31,11 +31,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from flexasm.planning.config import GripperSettings
-from flexasm.planning.kit import BRACKET_LEG, BRACKET_WIDTH, PROFILE_SIZE, PartGeometry
+from flexasm.planning.kit import BRACKET_LEG, BRACKET_WIDTH, PROFILE_SIZE, SCREW_HEAD_HEIGHT, PartGeometry
 from flexasm.planning.spec import PlacedPart
 
 TOOLS = {"screw": "screwdriver", "slot_nut": "nut_tool"}  # the rest: "gripper"
 SWEEP = 1.0  # m, how far a joining motion is followed for the fingers (past it the parts are apart)
+
+# The space a tool takes beside the part it carries, as boxes (lo, hi) in the part frame (flexasm.robot.scene
+# builds the tools to these sizes): the nut tool's blade stands on the slot nut's top face (z = 0) and leaves
+# the profile through the slot opening (8.2 mm), so it is 6 mm wide; the screwdriver's bit and shaft stand on
+# the screw head's top, 12 mm across (a magnetic bit holder). Along a joining motion these must clear the
+# fixed side, as the fingers do; 60 mm of each is checked here, the rest of the tool and the arm by the
+# validation in simulate mode (flexasm.skills).
+TOOL_SWEEP_MARGIN = 0.01  # m, the tool is followed this far past the point where its part is free
+TOOL_BOXES = {
+    "slot_nut": (((-5.0e-3, -3.0e-3, -0.06), (5.0e-3, 3.0e-3, 0.0)),),
+    "screw": (((-6.0e-3, -6.0e-3, -0.06), (6.0e-3, 6.0e-3, -SCREW_HEAD_HEIGHT - 1.0e-3)),),
+}
 
 
 @dataclass(frozen=True)
@@ -120,6 +132,18 @@ def part_grasps(index: int, part: PlacedPart, g: GripperSettings) -> list[Grasp]
     return [Grasp(index, R @ c[k] + p, R @ a[k], R @ n[k], float(w[k])) for k in range(len(w))]
 
 
+def tool_boxes(part: PlacedPart) -> tuple[np.ndarray, np.ndarray]:
+    """(lo (k, 3), hi (k, 3)) product-frame bounds of the tool that carries `part` (TOOL_BOXES)."""
+    R, p = part.H_WP[:3, :3], part.H_WP[:3, 3]
+    lo, hi = [], []
+    for b_lo, b_hi in TOOL_BOXES[part.type]:
+        c, h = (np.add(b_lo, b_hi) / 2), (np.subtract(b_hi, b_lo) / 2)
+        c_w, h_w = R @ c + p, np.abs(R) @ h
+        lo.append(c_w - h_w)
+        hi.append(c_w + h_w)
+    return np.array(lo), np.array(hi)
+
+
 def finger_boxes(gr: Grasp, g: GripperSettings) -> np.ndarray:
     """(2, 8, 3) corners of the two finger boxes."""
     depth, width, length = g.finger_depth_mm * 1e-3, g.finger_width_mm * 1e-3, g.finger_length_mm * 1e-3
@@ -135,21 +159,27 @@ def finger_boxes(gr: Grasp, g: GripperSettings) -> np.ndarray:
     return np.array(out)
 
 
-def _sweep_hits(u: np.ndarray | None, flo, fhi, blo, bhi) -> np.ndarray:
-    """(F, Q) True where box f (flo, fhi (F, 3)), moved by t u for t in [0, SWEEP] (u None: not
-    moved), overlaps box q (blo, bhi (Q, 3)) with positive volume: a ray test on their Minkowski
-    difference, exact for axis-aligned boxes."""
+def _sweep_intervals(u: np.ndarray, flo, fhi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
+    """(t_near, t_far) (F, Q): box f moved by t u overlaps box q for t in (t_near, t_far)."""
     lo = blo[None] - fhi[:, None]  # (F, Q, 3): the offsets at which the boxes overlap
     hi = bhi[None] - flo[:, None]
-    if u is None:
-        return np.all((lo < 0) & (hi > 0), axis=2)
     with np.errstate(divide="ignore", invalid="ignore"):
         t1, t2 = lo / u, hi / u
         zero = u == 0
         inside = (lo < 0) & (hi > 0)
         t_near = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=2)
         t_far = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=2)
-    return np.minimum(t_far, SWEEP) - np.maximum(t_near, 0.0) > 1e-9
+    return t_near, t_far
+
+
+def _sweep_hits(u: np.ndarray | None, flo, fhi, blo, bhi, sweep: float = SWEEP) -> np.ndarray:
+    """(F, Q) True where box f (flo, fhi (F, 3)), moved by t u for t in [0, sweep] (u None: not
+    moved), overlaps box q (blo, bhi (Q, 3)) with positive volume: a ray test on their Minkowski
+    difference, exact for axis-aligned boxes."""
+    if u is None:
+        return np.all((blo[None] - fhi[:, None] < 0) & (bhi[None] - flo[:, None] > 0), axis=2)
+    t_near, t_far = _sweep_intervals(u, flo, fhi, blo, bhi)
+    return np.minimum(t_far, sweep) - np.maximum(t_near, 0.0) > 1e-9
 
 
 class GraspTable:
@@ -171,6 +201,7 @@ class GraspTable:
         self.blo = np.concatenate([b[0] for b in piece_boxes])
         self.bhi = np.concatenate([b[1] for b in piece_boxes])
         counts = [len(b[0]) for b in piece_boxes]
+        self.counts = np.array(counts, dtype=int)
         self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
         self._static: dict = {}
         self._swept: dict = {}
@@ -191,6 +222,22 @@ class GraspTable:
         if (i, k) not in self._swept:
             self._swept[i, k] = self._per_part(_sweep_hits(u, self.flo[i], self.fhi[i], self.blo, self.bhi), i)
         return self._swept[i, k]
+
+    def tool_clear(self, i: int, part: PlacedPart, fixed, u: np.ndarray) -> bool:
+        """The tool carrying part i (a screw or slot nut) clears the fixed side along the joining motion
+        (disassembly direction u), the part it goes into included: the blade passes the slot opening."""
+        fixed_rows = np.concatenate([np.arange(self.starts[j], self.starts[j] + self.counts[j]) for j in fixed])
+        plo, phi = self.blo[self.starts[i]:self.starts[i] + self.counts[i]], \
+            self.bhi[self.starts[i]:self.starts[i] + self.counts[i]]
+        # the tool follows the part until the part has left the fixed side it sits in (then the transfer
+        # takes over): the end of the overlaps that hold at the start
+        t_near, t_far = _sweep_intervals(u, plo, phi, self.blo[fixed_rows], self.bhi[fixed_rows])
+        overlap = (t_near <= 1e-9) & (t_far > 1e-9)
+        leave = float(np.minimum(t_far[overlap], SWEEP).max()) if overlap.any() else 0.0
+        lo, hi = tool_boxes(part)
+        hits = _sweep_hits(u, lo, hi, self.blo, self.bhi, sweep=leave + TOOL_SWEEP_MARGIN)  # (k, Q)
+        per = np.logical_or.reduceat(hits, self.starts, axis=1).any(axis=0)  # (n,)
+        return not per[list(fixed)].any()
 
     def feasible(self, moving, fixed, k: int, u: np.ndarray, centre_of_mass: np.ndarray) -> list[Grasp]:
         """Grasps of the moving side for a joining along -u (u = D[k], the disassembly direction),

@@ -121,8 +121,11 @@ class _Search:
         out = None
         cos = np.cos(np.radians(self.e.upright_cone_deg))
         if len(mv) == 1 and types <= set(G.TOOLS):
-            k = int(order[0])
-            out = (G.tool(types.pop()), k, None)
+            i = mv[0]
+            for k in order[: self.e.directions_tried]:
+                if self.table.tool_clear(i, self.p.parts[i], sorted(cut.fixed), D[k]):
+                    out = (G.tool(types.pop()), int(k), None)
+                    break
         else:
             com = (self.mass[mv] @ self.com[mv]) / self.mass[mv].sum()
             for k in order[: self.e.directions_tried]:
