@@ -3,7 +3,9 @@
 - execute: on a robot (real or simulated) through `RobotInterface`, commands sent;
 - simulate: the same loop on a simulated robot, so a plan can be validated first; results are
   labelled as simulated (the simulated robot keeps the clock: `flexasm.sim.robot.TimingMode`);
-- observe: the estimator follows what someone else does with the arm; no command is sent.
+- observe: the estimator follows what someone else does with the arm; no command is sent;
+- predict: the expected outcome and duration from the skill's parameters and the world state alone,
+  nothing moved and nothing checked (Publication 1 Sec. 6.2).
 
 A skill ends with a typed outcome (an Enum) and a result carrying the reason.
 """
@@ -21,6 +23,7 @@ class SkillMode(enum.Enum):
     EXECUTE = "execute"
     SIMULATE = "simulate"
     OBSERVE = "observe"
+    PREDICT = "predict"
 
 
 class SkillOutcome(enum.Enum):
@@ -32,6 +35,11 @@ class SkillOutcome(enum.Enum):
     LIMIT_REACHED = "limit_reached"  # the skill stopped before a force, torque or joint limit (its safety settings)
     SENSOR_FAULT = "sensor_fault"  # the robot's measurements were refused too long (the measurement gate)
     OBSERVED = "observed"  # observe mode: the measurements ended or the budget ran out
+    PRECONDITION_FAILED = "precondition_failed"  # the world state does not allow the skill (what and why)
+    UNREACHABLE = "unreachable"  # no collision-free joint configuration or transfer reaches the target
+    GRASP_FAILED = "grasp_failed"  # the fingers closed on nothing, or the tool found nothing to take
+    NO_CONTACT = "no_contact"  # a guarded motion ended without the contact it expected
+    JOIN_FAILED = "join_failed"  # the joining did not take (a screw that did not tighten)
 
 
 @dataclass

@@ -1,0 +1,407 @@
+"""Object- and application-level skills (Publication 1 Fig. 7 and 11): pick a group from storage, place it on
+the assembly, put an angle bracket, place a slot nut into a profile and move it along the slot, pick up and
+put down a tool, pick up a screw and drive it; and one application-level skill per task type, whose children
+are the task type's skill sequence of `flexasm/planning/task_patterns.yaml`.
+
+Each object-level skill computes its targets when it starts, from the world state (the believed poses of the
+parts, the base part's pose giving the product's), and chains device skills. Guarded motions end each joining
+on contact, so an error along the joining direction is taken up where the parts meet, and the world state
+takes the part's pose where it was released.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexasm.planning.kit import SCREW_HEAD_HEIGHT
+from flexasm.robot import scene as S
+from flexasm.skills import moves
+from flexasm.skills.base import SkillMode, SkillOutcome
+from flexasm.skills.cell import inv, pose
+from flexasm.skills.device import Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool
+from flexasm.skills.engine import CellSkill, SkillContext, SkillSequence
+from flexasm.world.state import ObjectState
+
+APPROACH = 0.05  # m, pre-poses lie this far back along the joining direction
+LIFT = 0.08  # m, picks lift the part this far
+OPEN_MARGIN = 0.02  # m, the fingers open this much wider than the part before a grasp
+GUARD_FORCE = 8.0  # N, a guarded motion's contact threshold (above the force estimate's noise of ~1-2 N)
+OVERSHOOT = 0.01  # m, a guarded motion aims this far past the expected contact
+
+
+def _shift(H: np.ndarray, d: np.ndarray) -> np.ndarray:
+    H = H.copy()
+    H[:3, 3] += d
+    return H
+
+
+def _direction_B(ctx: SkillContext, step) -> np.ndarray:
+    """The step's joining direction (product frame) in B."""
+    base = ctx.cell.product.parts[ctx.cell.product.base]
+    R_BW = (ctx.world.by_part(base.name).H_WO @ inv(base.H_WP))[:3, :3]
+    d = R_BW @ np.asarray(step.direction, float)
+    return d / np.linalg.norm(d)
+
+
+class Take(CellSkill):
+    """World-state bookkeeping of a pick: `holder` (gripper or tool) now carries the object at H_AP."""
+
+    name = "Take"
+
+    def __init__(self, obj: str, holder: str, H_AP: np.ndarray):
+        self.obj, self.holder, self.H_AP = obj, holder, H_AP
+
+    def params(self) -> dict:
+        return {"object": self.obj, "holder": self.holder}
+
+    def check(self, ctx):
+        return None if ctx.world.grippers.get(self.holder, "missing") is None else f"{self.holder} is not free"
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "taken", 0.0)
+
+    execute = simulate
+
+    def effects(self, ctx, result):
+        ctx.world.grasp(self.obj, self.holder)
+        ctx.in_hand[self.obj] = self.H_AP
+
+
+class Leave(CellSkill):
+    """World-state bookkeeping of a release: the object is in `state` at the pose where it was let go (the
+    task frame where the last motion ended, or the planned one), joined to `join_to` if given."""
+
+    name = "Leave"
+
+    def __init__(self, obj: str, state: ObjectState, H_BT_planned: np.ndarray, join_to: str | None = None,
+                 holder: str | None = None):
+        self.obj, self.state, self.H_BT, self.join_to, self.holder = obj, state, H_BT_planned, join_to, holder
+
+    def params(self) -> dict:
+        return {"object": self.obj, "state": self.state.value, "join_to": self.join_to}
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "left", 0.0)
+
+    execute = simulate
+
+    def effects(self, ctx, result):
+        H_AP = ctx.in_hand.pop(self.obj)
+        H_BT = ctx.last_H_BT if (ctx.robot is not None and ctx.last_H_BT is not None) else self.H_BT
+        H_AT = ctx.cell.H_A_task(ctx.tool)
+        ctx.world.release(self.obj, self.state, self.holder)
+        ctx.world.set_pose(self.obj, H_BT @ inv(H_AT) @ H_AP)
+        if self.join_to is not None and ctx.world.get(self.obj).group != ctx.world.get(self.join_to).group:
+            ctx.world.join(self.join_to, self.obj)
+
+
+def _H_PT(ctx: SkillContext, obj: str) -> np.ndarray:
+    """The task frame in the carried object's frame."""
+    return inv(ctx.in_hand[obj]) @ ctx.cell.H_A_task(ctx.tool)
+
+
+# ---------------------------------------------------------------------------------------------- tools
+class PickUpTool(SkillSequence):
+    name = "PickUpTool"
+
+    def __init__(self, tool: str):
+        self.tool = tool
+
+    def params(self):
+        return {"tool": self.tool}
+
+    def check(self, ctx):
+        if ctx.world.grippers.get("gripper"):
+            return f"the gripper holds {ctx.world.grippers['gripper']}; put it down before taking {self.tool}"
+        return None
+
+    def children(self, ctx, mode):
+        if ctx.tool == self.tool:
+            return []
+        kids = [PutDownTool(ctx.tool)] if ctx.tool else []
+        # with no tool coupled the task frame is the gripper's TCP: aim the coupling K at the tool's plate
+        H_BK = ctx.cell.tool_rest[self.tool]
+        H_BT = H_BK @ inv(ctx.cell.H_AK) @ ctx.cell.H_A_tcp
+        back = -H_BK[:3, 2] * APPROACH  # the plate lies along +z_K from the coupling
+        return kids + [Release(0.0), MoveFree(_shift(H_BT, back), what=f"the {self.tool}'s plate"),
+                       MoveLinear(H_BT, speed=moves.CONTACT_SPEED, what=f"{self.tool} coupling"),
+                       LockTool(self.tool), _ToolState(self.tool, taken=True),
+                       MoveLinear(_shift(H_BK @ S.tool_tip_pose_K(self.tool), np.array([0.0, 0.0, LIFT])),
+                                  what="the tool up out of the rack")]
+
+
+class PutDownTool(SkillSequence):
+    name = "PutDownTool"
+
+    def __init__(self, tool: str | None = None):
+        self.tool = tool
+
+    def params(self):
+        return {"tool": self.tool}
+
+    def children(self, ctx, mode):
+        tool = self.tool or ctx.tool
+        if tool is None or ctx.tool != tool:
+            return []
+        H_BK = ctx.cell.tool_rest[tool]
+        H_BT = H_BK @ inv(ctx.cell.H_AK) @ ctx.cell.H_A_tcp
+        back = -H_BK[:3, 2] * APPROACH
+        H_Btip = H_BK @ S.tool_tip_pose_K(tool)
+        return [MoveFree(_shift(H_Btip, np.array([0.0, 0.0, LIFT])), what=f"above the {tool}'s rack place"),
+                MoveLinear(H_Btip, speed=moves.CONTACT_SPEED, what=f"the {tool}'s rack place"),
+                UnlockTool(), _ToolState(tool, taken=False),
+                MoveLinear(_shift(H_BT, back), what="clear of the rack")]
+
+
+class _ToolState(CellSkill):
+    name = "ToolState"
+
+    def __init__(self, tool: str, taken: bool):
+        self.tool, self.taken = tool, taken
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "", 0.0)
+
+    execute = simulate
+
+    def effects(self, ctx, result):
+        o = ctx.world.get(self.tool)
+        o.state, o.holder = (ObjectState.GRASPED, "changer") if self.taken else (ObjectState.IN_STORAGE, "rack")
+
+
+# ---------------------------------------------------------------------------------------------- picking
+class PickUpGroupFromStorage(SkillSequence):
+    """Take the step's moving part from storage: a top-down finger grasp at its planned grasp, or the nut tool's
+    magnetic blade on a slot nut's top face."""
+
+    name = "PickUpGroupFromStorage"
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "part": self.step.moving[0]}
+
+    def children(self, ctx, mode):
+        part = self.step.grasp.get("part", self.step.moving[0])
+        o = ctx.world.by_part(part)
+        if o.type == "slot_nut":
+            kids = [] if ctx.tool == "nut_tool" else [PickUpTool("nut_tool")]
+            H_BT = o.H_WO  # the blade's tip on the nut's top face: tip frame = nut frame
+            up = np.array([0.0, 0.0, LIFT])
+            H_AP = ctx.cell.H_A_task("nut_tool")
+            return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {part}"),
+                           MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
+                                      guard_force=GUARD_FORCE, H_BT_check=H_BT, what=f"{part}'s top face"),
+                           Magnet(True), Take(o.id, "nut_tool", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
+        if o.type == "screw":
+            return [PickUpScrew(part)]
+        g = ctx.cell.grasps[part]
+        H_BT = o.H_WO @ g.H_PT
+        up = np.array([0.0, 0.0, LIFT])
+        H_AP = ctx.cell.H_A_tcp @ inv(g.H_PT)
+        kids = [PutDownTool(ctx.tool)] if ctx.tool else []
+        return kids + [Release(min(g.width + OPEN_MARGIN, 0.11)), MoveFree(_shift(H_BT, up), what=f"above {part}"),
+                       MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"), Grip(max(g.width - 0.01, 0.0)),
+                       Take(o.id, "gripper", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
+
+
+class PickUpScrew(SkillSequence):
+    name = "PickUpScrew"
+
+    def __init__(self, step_or_part):
+        self.part = step_or_part if isinstance(step_or_part, str) else step_or_part.moving[0]
+
+    def params(self):
+        return {"part": self.part}
+
+    def children(self, ctx, mode):
+        o = ctx.world.by_part(self.part)
+        kids = [] if ctx.tool == "screwdriver" else [PickUpTool("screwdriver")]
+        H_BT = o.H_WO @ pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT))  # the bit on the head's top, tip z = screw z
+        up = np.array([0.0, 0.0, LIFT])
+        H_AP = ctx.cell.H_A_task("screwdriver") @ inv(pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT)))
+        return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {self.part}"),
+                       MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
+                                  guard_force=GUARD_FORCE, H_BT_check=H_BT, what=f"{self.part}'s head"),
+                       Magnet(True), Take(o.id, "screwdriver", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
+
+
+# ---------------------------------------------------------------------------------------------- joining
+class PlaceGroupOnAssembly(SkillSequence):
+    """Bring the carried part to its goal on the assembly along the joining direction, stop on contact,
+    let go, back off."""
+
+    name = "PlaceGroupOnAssembly"
+    state = ObjectState.PLACED
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "part": self.step.moving[0], "onto": list(self.step.fixed)}
+
+    def children(self, ctx, mode):
+        part = self.step.grasp.get("part", self.step.moving[0])
+        o = ctx.world.by_part(part)
+        d = _direction_B(ctx, self.step)
+        H_BT = ctx.cell.goal_pose(part, ctx.world) @ _H_PT(ctx, o.id)
+        g = ctx.cell.grasps[part]
+        back = -H_BT[:3, 2] * APPROACH  # out along the approach, away from the part
+        return [MoveFree(_shift(H_BT, -d * APPROACH), what=f"{part} before its goal"),
+                MoveLinear(_shift(H_BT, d * OVERSHOOT), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE,
+                           contact="required", stiffness=moves.SOFT, H_BT_check=H_BT, what=f"{part} onto the assembly"),
+                Release(min(g.width + OPEN_MARGIN, 0.11)), Leave(o.id, self.state, H_BT),
+                MoveLinear(_shift(H_BT, back), what="back off")]
+
+
+class PutAngleBracket(PlaceGroupOnAssembly):
+    name = "PutAngleBracket"
+
+
+class PickUpAndPlaceGroupInAssemblyFixture(PlaceGroupOnAssembly):
+    name = "PickUpAndPlaceGroupInAssemblyFixture"
+    state = ObjectState.IN_FIXTURE
+
+
+def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
+    """The nut's goal H_BN and how far back along the joining direction it is outside its profile."""
+    H_BN = ctx.cell.goal_pose(nut, ctx.world)
+    conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
+    prof = ctx.cell.parts[conn.profile]
+    H_BPr = ctx.cell.goal_pose(conn.profile, ctx.world)
+    lo, hi = prof.geom.mesh.bounds
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    w = corners @ H_BPr[:3, :3].T + H_BPr[:3, 3]
+    d = _direction_B(ctx, step)
+    out = float(H_BN[:3, 3] @ d - (w @ d).min()) + 0.010 + 0.005  # the nut's half length and a clearance
+    return H_BN, out
+
+
+class PlaceSlotNutIntoProfile(SkillSequence):
+    """Bring the nut on the blade to its slot's end, in line with the slot."""
+
+    name = "PlaceSlotNutIntoProfile"
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "nut": self.step.moving[0]}
+
+    def children(self, ctx, mode):
+        nut = self.step.moving[0]
+        H_BN, out = _slot_entry(ctx, self.step, nut)
+        d = _direction_B(ctx, self.step)
+        H_BT = H_BN @ _H_PT(ctx, ctx.world.by_part(nut).id)
+        return [MoveFree(_shift(H_BT, -d * out), what=f"{nut} at its slot's end")]
+
+
+class MoveSlotNutInProfile(SkillSequence):
+    """Slide the nut along the slot to its goal, leave it there (a spring-ball nut stays), lift the blade out
+    through the slot opening."""
+
+    name = "MoveSlotNutInProfile"
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "nut": self.step.moving[0]}
+
+    def children(self, ctx, mode):
+        nut = self.step.moving[0]
+        o = ctx.world.by_part(nut)
+        H_BN, _ = _slot_entry(ctx, self.step, nut)
+        H_BT = H_BN @ _H_PT(ctx, o.id)
+        conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
+        out_of_slot = -H_BT[:3, 2] * APPROACH  # the blade leaves through the opening, against the nut's z
+        return [MoveLinear(H_BT, speed=moves.CONTACT_SPEED, stiffness=moves.SOFT, what=f"{nut} along the slot"),
+                Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=ctx.world.by_part(conn.profile).id),
+                MoveLinear(_shift(H_BT, out_of_slot), what="the blade out of the slot")]
+
+
+class DriveScrew(SkillSequence):
+    """Bring the screw on the bit in line with its hole, push it in until it seats, tighten it."""
+
+    name = "DriveScrew"
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "screw": self.step.moving[0]}
+
+    def children(self, ctx, mode):
+        screw = self.step.moving[0]
+        o = ctx.world.by_part(screw)
+        d = _direction_B(ctx, self.step)
+        H_BT = ctx.cell.goal_pose(screw, ctx.world) @ _H_PT(ctx, o.id)
+        conn = next(c for c in ctx.cell.product.connections if c.screw == screw)
+        into = ctx.world.by_part(conn.bracket).id
+        return [MoveFree(_shift(H_BT, -d * (0.016 + APPROACH)), what=f"{screw} before its hole"),
+                MoveLinear(_shift(H_BT, d * 0.002), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE * 2,
+                           stiffness=moves.SOFT, H_BT_check=H_BT, what=f"{screw} into its hole"),
+                Tighten(), Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=into),
+                _JoinGroups(conn), MoveLinear(_shift(H_BT, -d * APPROACH), what="the bit out")]
+
+
+class _JoinGroups(CellSkill):
+    """A tightened screw clamps its bracket, nut and profile: one group from now on."""
+
+    name = "JoinGroups"
+
+    def __init__(self, conn):
+        self.conn = conn
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "", 0.0)
+
+    execute = simulate
+
+    def effects(self, ctx, result):
+        w = ctx.world
+        ids = [w.by_part(p).id for p in (self.conn.screw, self.conn.bracket, self.conn.nut, self.conn.profile)]
+        for other in ids[1:]:
+            if w.get(other).group != w.get(ids[0]).group:
+                w.join(ids[0], other)
+
+
+# ---------------------------------------------------------------------------------------------- tasks
+OBJECT_SKILLS = {c.name: c for c in (PickUpGroupFromStorage, PlaceGroupOnAssembly, PutAngleBracket,
+                                     PickUpAndPlaceGroupInAssemblyFixture, PlaceSlotNutIntoProfile,
+                                     MoveSlotNutInProfile, PickUpScrew, DriveScrew)}
+
+
+class TaskSkill(SkillSequence):
+    """The application-level skill of one planned step: its task type's skill sequence."""
+
+    level = "application"
+
+    def __init__(self, step):
+        self.step = step
+        self.name = step.task_type or "unclassified"
+
+    def params(self):
+        return {"step": self.step.step, "moving": list(self.step.moving), "fixed": list(self.step.fixed),
+                "task_type": self.step.task_type, "skills": list(self.step.skills)}
+
+    def check(self, ctx):
+        missing = [s for s in self.step.skills if s not in OBJECT_SKILLS and s not in ("PickUpTool", "PutDownTool")]
+        if not self.step.skills:
+            return f"step {self.step.step}: no task type covers it (the pattern matrix has no row)"
+        if missing:
+            return f"step {self.step.step}: the skill library has no {', '.join(missing)} for this cell"
+        return None
+
+    def children(self, ctx, mode):
+        kids = []
+        for name in self.step.skills:
+            if name == "PickUpTool":
+                kids.append(PickUpTool(self.step.tool))
+            elif name == "PutDownTool":
+                kids.append(PutDownTool(self.step.tool))
+            else:
+                kids.append(OBJECT_SKILLS[name](self.step))
+        return kids
+

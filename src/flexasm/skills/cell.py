@@ -1,0 +1,169 @@
+"""The build cell as the skills know it: the product, its plan, the layout, the robot's kinematics and tools,
+the initial world state, and the believed scene for the simulate mode's checks.
+
+Frames: the workcell frame of the world state is the robot base `B`; the product frame `W` (the
+specification's) lies at `H_BW` once the base part is in the fixture; a part's frame `P`. The robot's task
+frame `T` is the gripper's TCP (`tcp`, between the pad centres, x the closing axis a, z the approach n of
+`flexasm.planning.grasps`) or the mounted tool's magnetic tip (z along the screw axis from head to tip).
+
+Nothing here reads the simulator: poses come from the layout (nominal) and the world state (believed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from flexasm.motion.ik import ArmInScene
+from flexasm.planning.spec import Product
+from flexasm.robot import scene as S
+from flexasm.robot.kinematics import RobotModel
+from flexasm.world.cell import CellLayout, StoredPart, fixture_pose, storage_poses, tool_rest_poses
+from flexasm.world.state import ObjectState, WorldState
+
+TOOLS = ("nut_tool", "screwdriver")
+
+
+def pose(R=None, p=None) -> np.ndarray:
+    H = np.eye(4)
+    if R is not None:
+        H[:3, :3] = R
+    if p is not None:
+        H[:3, 3] = p
+    return H
+
+
+def inv(H: np.ndarray) -> np.ndarray:
+    R, p = H[:3, :3], H[:3, 3]
+    return pose(R.T, -R.T @ p)
+
+
+@dataclass(frozen=True)
+class GripperGrasp:
+    """A planned finger grasp in the part frame: pad centre c, closing axis a, approach n; opening w (m)."""
+
+    c: np.ndarray
+    a: np.ndarray
+    n: np.ndarray
+    width: float
+
+    @property
+    def H_PT(self) -> np.ndarray:
+        """The TCP in the part frame at this grasp: x = a, z = n, y = z x x."""
+        a, n = self.a / np.linalg.norm(self.a), self.n / np.linalg.norm(self.n)
+        return pose(np.column_stack([a, np.cross(n, a), n]), self.c)
+
+
+class CellModel:
+    """What the skills plan with. `steps` are the planner's steps (`flexasm.planning.planner.Step`)."""
+
+    def __init__(self, product: Product, steps, layout: CellLayout = CellLayout(), arm: str = "iiwa14"):
+        self.product, self.steps, self.layout, self.arm = product, list(steps), layout, arm
+        self.robot_model = RobotModel.bundled(arm)
+        self.joint_names = tuple(S.ARM_PREFIX + j for j in self.robot_model.joint_names)
+        self.parts = {p.name: p for p in product.parts}
+        # each gripper-held part's planned grasp, in its part frame
+        self.grasps: dict[str, GripperGrasp] = {}
+        for s in self.steps:
+            g = s.grasp
+            if "centre_m" in g:
+                H_WP = self.parts[g["part"]].H_WP
+                R, p = H_WP[:3, :3], H_WP[:3, 3]
+                self.grasps[g["part"]] = GripperGrasp(R.T @ (np.array(g["centre_m"]) - p),
+                                                      R.T @ np.array(g["closing_axis"]),
+                                                      R.T @ np.array(g["approach"]), g["opening_mm"] * 1e-3)
+        stored = [self._stored(p) for p in product.parts]
+        base = product.parts[product.base].name
+        self.H_BW = fixture_pose(layout, stored[product.base])
+        self.nominal = {k: v for k, v in storage_poses(layout, [s for s in stored if s.name != base]).items()}
+        self.nominal[base] = self.H_BW @ self.parts[base].H_WP
+        self.tool_rest = tool_rest_poses(layout)  # H_B_K of each tool in the rack
+        # task frames in the flange A
+        self.H_A_tcp = pose(p=(0.0, 0.0, S.TCP_Z))
+        self.H_AK = pose(S.R_AK, S.COUPLING_POS)
+        self._scenes: dict = {}
+
+    def _stored(self, part) -> StoredPart:
+        geom = part.geom
+        if geom.boxes is not None:
+            boxes = np.array([[b.c, b.h] for b in geom.boxes], float)
+        else:
+            lo, hi = geom.mesh.bounds
+            boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]])
+        g = self.grasps.get(part.name)
+        return StoredPart(part.name, part.type, boxes, None if g is None else g.n, geom.centre_of_mass, part.H_WP)
+
+    def H_A_task(self, tool: str | None) -> np.ndarray:
+        """The task frame T in A: the gripper's TCP, or the mounted tool's tip."""
+        return self.H_A_tcp if tool is None else self.H_AK @ S.tool_tip_pose_K(tool)
+
+    def goal_pose(self, part: str, world: WorldState) -> np.ndarray:
+        """H_BP of `part` at its goal, relative to the believed pose of the base part."""
+        base = self.product.parts[self.product.base]
+        H_BW = world.by_part(base.name).H_WO @ inv(base.H_WP)
+        return H_BW @ self.parts[part].H_WP
+
+    # ------------------------------------------------------------------ the world state at the start
+    def initial_world(self) -> WorldState:
+        """Every part at its nominal place with the layout's offset uncertainty; the tools in the rack."""
+        w = WorldState()
+        s2 = (self.layout.offset_max ** 2) / 3.0  # m^2, variance of a uniform +-offset_max
+        y2 = (self.layout.yaw_max ** 2) / 3.0
+        cov = np.diag([s2, s2, 1e-8, 1e-6, 1e-6, y2])
+        base = self.product.parts[self.product.base].name
+        for name, part in self.parts.items():
+            holder = "fixture" if name == base else "storage"
+            state = ObjectState.IN_FIXTURE if name == base else ObjectState.IN_STORAGE
+            w.add(name, part.type, self.nominal[name], state, cov, part=name, holder=holder)
+        for tool, H in self.tool_rest.items():
+            w.add(tool, "tool", H, ObjectState.IN_STORAGE, None, holder="rack")
+            w.grippers[tool] = None
+        return w
+
+    # ------------------------------------------------------------------ the believed scene
+    def arm_scene(self, world: WorldState, tool: str | None, in_hand: dict[str, np.ndarray]) -> ArmInScene:
+        """The arm in the cell as believed: parts at their world-state poses, the carried ones (`in_hand`:
+        object id -> H_AP, its pose in the flange) on the gripper, the mounted tool on the coupling; the task
+        site is the TCP or the tool's tip."""
+        key = (tool, tuple(sorted(in_hand)), tuple((o.id, o.state.value, tuple(np.round(o.H_WO[:3, 3], 4)))
+                                                   for o in world.objects.values() if o.type != "tool"))
+        if key in self._scenes:
+            return self._scenes[key]
+        objects = []
+        for o in world.objects.values():
+            if o.type == "tool" or o.id in in_hand:
+                continue
+            objects.append(S.SceneObject(o.id, o.H_WO, max(self.parts[o.part].geom.mass, 1e-3),
+                                         **self._shape(o.part)))
+        spec = S.build_scene(self.layout, objects, free=False, arm=self.arm)
+        gripper = spec.body("gripper")
+        if tool is not None:
+            spec.delete(spec.body(tool))
+            S.add_tool(gripper, tool, self.H_AK, free=False)
+        for oid, H_AP in in_hand.items():  # a carried part rides on the gripper body (frame A)
+            shape = self._shape(world.get(oid).part)
+            boxes = shape.get("boxes")
+            if boxes is None:
+                lo, hi = self.parts[world.get(oid).part].geom.mesh.bounds
+                boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]])
+            for i, (c, h) in enumerate(boxes):
+                gripper.add_geom(name=f"{oid}/held{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                 pos=H_AP[:3, :3] @ c + H_AP[:3, 3], quat=S.quat(H_AP[:3, :3]), size=h,
+                                 contype=S.PART, conaffinity=S.ENV | S.PART, density=0.0)
+        model = spec.compile()
+        arm = ArmInScene(model, self.joint_names, "tcp" if tool is None else f"{tool}/tip")
+        rest = arm.qpos_full(np.zeros(len(self.joint_names)))
+        for f in ("finger_left", "finger_right"):
+            rest[model.jnt_qposadr[model.joint(f).id]] = S.WSG_STROKE / 2
+        arm.set_rest(rest)
+        self._scenes = {key: arm}  # one scene at a time: the world changes with every skill
+        return arm
+
+    def _shape(self, part: str) -> dict:
+        geom = self.parts[part].geom
+        if geom.boxes is not None:
+            return {"boxes": np.array([[b.c, b.h] for b in geom.boxes], float)}
+        hull = geom.mesh.convex_hull
+        return {"mesh": (np.asarray(hull.vertices), np.asarray(hull.faces))}
