@@ -158,3 +158,67 @@ class RobotInterface(Protocol):
     def measure(self) -> Measurement: ...
 
     def command(self, cmd: ImpedanceCommand) -> None: ...
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """A joint impedance target: the set-point moves towards `q` at no more than `max_velocity` per joint
+    (the robot's own trajectory generator, as for `ImpedanceCommand`), and each joint renders `stiffness`
+    with damping `damping_ratio` of the critical value for its own inertia (a KUKA iiwa's joint impedance
+    mode)."""
+
+    q: np.ndarray  # (n,) rad
+    stiffness: tuple[float, ...] = (1000.0,) * 7  # Nm/rad; flexasm's choice (KUKA allows up to 5000 Nm/rad)
+    damping_ratio: float = 0.7
+    max_velocity: float = 0.5  # rad/s, of the set-point on each joint
+
+    def __post_init__(self):
+        q = np.asarray(self.q, dtype=float)
+        if q.ndim != 1 or not np.all(np.isfinite(q)):
+            raise ConfigError("JointCommand.q", q.shape, "must be a finite vector of joint angles (rad)")
+        object.__setattr__(self, "q", q)
+        k = np.asarray(self.stiffness, dtype=float)
+        if k.shape != q.shape or np.any(k < 0) or not np.all(np.isfinite(k)):
+            raise ConfigError("JointCommand.stiffness", self.stiffness, f"needs {q.shape[0]} finite values >= 0")
+        if not 0.0 <= self.damping_ratio <= 5.0:
+            raise ConfigError("JointCommand.damping_ratio", self.damping_ratio, "must lie in [0, 5]")
+        if not self.max_velocity > 0:
+            raise ConfigError("JointCommand.max_velocity", self.max_velocity, "must be > 0 rad/s")
+
+
+@runtime_checkable
+class Gripper(Protocol):
+    """A two-finger parallel gripper as a Schunk / Weiss Robotics WSG 50 offers it (its command set: GRIP with
+    a nominal width and a force limit, RELEASE to an opening, the measured opening, and the GRASPED state).
+
+    `grip(width, force)` closes towards `width` (m, the opening) and holds the part it meets with `force`
+    (N); `release(width)` opens to `width`. Both return at once; the motion goes on while the arm is
+    measured. `grasped` is True when the fingers stopped on a part before reaching the commanded width.
+    """
+
+    def grip(self, width: float, force: float) -> None: ...
+
+    def release(self, width: float) -> None: ...
+
+    @property
+    def width(self) -> float:
+        """m, the measured opening between the fingers."""
+        ...
+
+    @property
+    def grasped(self) -> bool: ...
+
+
+@runtime_checkable
+class ToolChanger(Protocol):
+    """A pneumatic tool changer with an ID chip in each tool plate: `lock()` couples the tool whose plate
+    lies within the changer's alignment tolerance of the flange coupling and returns the tool's id read from
+    its chip (None: no tool there, nothing coupled); `unlock()` releases it (in its rack, the rack holds it);
+    `tool` is the id of the coupled tool or None."""
+
+    def lock(self) -> str | None: ...
+
+    def unlock(self) -> None: ...
+
+    @property
+    def tool(self) -> str | None: ...

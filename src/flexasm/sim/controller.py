@@ -186,3 +186,61 @@ def _quat(R: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
     return q
+
+
+class JointImpedanceController:
+    """Joint impedance control of the arm's dofs (a `JointCommand`):
+
+        tau = K (q_sp - q) - D dq + tau_bias,   D_i = 2 zeta sqrt(K_i M_ii)
+
+    with the set-point `q_sp` moving towards the command's `q` at no more than its `max_velocity` on any
+    joint (all joints arriving together), `M_ii` the joint-space inertia's diagonal and `tau_bias` the
+    simulator's gravity and Coriolis torques (the arm's own dynamics model)."""
+
+    def __init__(self, model: mujoco.MjModel, dof_ids: np.ndarray, qpos_ids: np.ndarray,
+                 inertia_update_every: int = 10):
+        self.m = model
+        self.dofs = np.asarray(dof_ids)
+        self.qpos = np.asarray(qpos_ids)
+        self.cmd = None
+        self.q_sp: np.ndarray | None = None
+        self.frozen = False
+        self._every = inertia_update_every
+        self._steps = 0
+        self._M_diag = np.ones(len(self.dofs))
+
+    def set_command(self, cmd) -> None:
+        if np.shape(cmd.q) != (len(self.dofs),):
+            raise ConfigError("JointCommand.q", np.shape(cmd.q), f"needs {len(self.dofs)} joint angles")
+        self.cmd = cmd
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start the set-point at `q` (the present joints), as on taking over from another controller."""
+        self.q_sp = np.array(q, dtype=float)
+
+    def hold(self, q: np.ndarray) -> None:
+        """Stop the motion: the set-point stays at `q`."""
+        self.q_sp = np.array(q, dtype=float)
+        self.frozen = True
+
+    def torque(self, d: mujoco.MjData, t: float) -> np.ndarray:
+        """Joint torques for the arm's dofs; call after `mj_step1`."""
+        m, dofs = self.m, self.dofs
+        q, dq = d.qpos[self.qpos], d.qvel[dofs]
+        if self.q_sp is None:
+            self.q_sp = q.copy()
+        if self._steps % self._every == 0:
+            M = np.zeros((m.nv, m.nv))
+            mujoco.mj_fullM(m, d, M)
+            self._M_diag = np.clip(np.diag(M)[dofs], 1e-4, None)
+        self._steps += 1
+        cmd = self.cmd
+        if cmd is None:
+            return d.qfrc_bias[dofs].copy()
+        if not self.frozen:
+            step = cmd.q - self.q_sp
+            s = max(np.max(np.abs(step)) / (cmd.max_velocity * m.opt.timestep), 1.0)
+            self.q_sp = self.q_sp + step / s
+        k = np.asarray(cmd.stiffness, dtype=float)
+        damping = 2.0 * cmd.damping_ratio * np.sqrt(k * self._M_diag)
+        return k * (self.q_sp - q) - damping * dq + d.qfrc_bias[dofs]
