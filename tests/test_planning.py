@@ -322,3 +322,13 @@ def test_slot_nuts_go_in_before_the_bracket_over_their_slot(name):
     for s in nut_steps:
         assert bracket_of[s.moving[0]] not in s.fixed, (s.step, s.moving, s.fixed)
         assert s.tool == "nut_tool"
+
+
+def test_an_excluded_joining_is_planned_around():
+    """The validation's refusals (simulate mode) reach the planner as excluded joinings."""
+    p = load_product("l-shape")
+    first = plan(p)
+    s = first.steps[1]
+    again = plan(p, exclude=[(s.moving, s.fixed)])
+    assert again.feasible
+    assert all((set(t.moving), set(t.fixed)) != (set(s.moving), set(s.fixed)) for t in again.steps)

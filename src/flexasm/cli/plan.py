@@ -175,3 +175,40 @@ def bench_plan_cmd(as_json: bool = typer.Option(False, "--json"),
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("plan")(plan_cmd)
     bench_app.command("plan")(bench_plan_cmd)
+    app.command("validate")(validate_cmd)
+
+
+def validate_cmd(
+    product: str = typer.Argument(..., help="product file (YAML/JSON) or the name of a shipped example"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+    max_replans: int = typer.Option(5, "--max-replans", min=0, max=50,
+                                    help="how often a refused step may go back to the planner"),
+    seed: int = typer.Option(0, help="seed of the motion planner"),
+):
+    """Validate a product's plan in simulate mode: every task's skills on the workcell as believed (collision-free
+    transfers, reachability, predicted times); a refused step goes back to the planner, which proposes the next
+    sequence."""
+    from flexasm.experiments.validate import validate
+    from flexasm.planning.spec import load_product
+
+    p = load_product(product)
+    v = validate(p, max_replans=max_replans, seed=seed)
+    j = v.to_json()
+    if as_json:
+        print(json.dumps(j))
+    else:
+        c = Console()
+        head = "[bold green]valid[/]" if v.valid else "[bold red]not valid[/]"
+        why = f": {v.reason}" if v.reason else ""
+        c.print(f"{p.name}: {head} after {v.replans} replans ({v.wall_s:.1f} s){why}")
+        for e in j["excluded"]:
+            c.print(f"  excluded {' '.join(e['moving'])} onto {' '.join(e['fixed'])}: {e['reason'][:200]}")
+        t = Table(title="tasks of the last plan tried (simulate mode)")
+        for col in ("step", "task type", "moving", "outcome", "predicted s", "reason"):
+            t.add_column(col)
+        for row in j["tasks"]:
+            t.add_row(str(row["step"]), str(row["task_type"]), " ".join(row["moving"]), row["outcome"],
+                      f"{row['predicted_s']:.1f}", row["reason"][:120])
+        c.print(t)
+    if not v.valid:
+        raise typer.Exit(1)

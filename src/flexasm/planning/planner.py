@@ -92,8 +92,10 @@ def _task(product: Product, cut: Cut, maps: DisassemblyMaps, k: int) -> str:
 
 
 class _Search:
-    def __init__(self, product: Product, maps: DisassemblyMaps, graph: AndOrGraph, settings: PlanSettings):
+    def __init__(self, product: Product, maps: DisassemblyMaps, graph: AndOrGraph, settings: PlanSettings,
+                 exclude: frozenset = frozenset()):
         self.p, self.maps, self.graph, self.s = product, maps, graph, settings
+        self.exclude = exclude  # {(moving names, fixed names)}: joinings the validation refused
         self.e = settings.evaluation
         self.up = -product.gravity
         self.boxes = []
@@ -113,6 +115,10 @@ class _Search:
         """(tool, direction index, grasp or None, cost) of a joining, or None without a grasp."""
         if cut in self.joins:
             return self.joins[cut]
+        names = self.p.names
+        if (frozenset(names[i] for i in cut.moving), frozenset(names[i] for i in cut.fixed)) in self.exclude:
+            self.joins[cut] = None
+            return None
         D = self.maps.D
         free = np.array(cut.free)
         order = free[np.argsort(-(D[free] @ self.up))]
@@ -176,14 +182,18 @@ class _Search:
 
 
 def plan(product: Product, settings: PlanSettings = PlanSettings(), rng: np.random.Generator | None = None,
-         cache: MapCache | None = None) -> PlanResult:
-    """Plan `product`: maps, AND/OR graph, grasps, the chosen sequence (see the module doc)."""
+         cache: MapCache | None = None, exclude=()) -> PlanResult:
+    """Plan `product`: maps, AND/OR graph, grasps, the chosen sequence (see the module doc).
+
+    exclude: joinings the plan must not use, as (moving part names, fixed part names) pairs: the steps the
+    validation in simulate mode refused (`flexasm.experiments.build`)."""
     t0 = time.perf_counter()
     maps = analyse(product, settings.disassembly, cache)
     t1 = time.perf_counter()
     graph = build_graph(product, maps, settings.graph, rng)
     t2 = time.perf_counter()
-    search = _Search(product, maps, graph, settings)
+    search = _Search(product, maps, graph, settings,
+                     frozenset((frozenset(m), frozenset(f)) for m, f in exclude))
     root = graph.root
     opts = search.best(root) if len(root) > 1 else {(None, None): (0.0, None)}
     t3 = time.perf_counter()

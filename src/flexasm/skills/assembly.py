@@ -20,13 +20,14 @@ from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import inv, pose
 from flexasm.skills.device import Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool
 from flexasm.skills.engine import CellSkill, SkillContext, SkillSequence
-from flexasm.world.state import ObjectState
+from flexasm.world.state import ObjectState, WorldStateError
 
 APPROACH = 0.05  # m, pre-poses lie this far back along the joining direction
 LIFT = 0.08  # m, picks lift the part this far
 OPEN_MARGIN = 0.02  # m, the fingers open this much wider than the part before a grasp
 GUARD_FORCE = 8.0  # N, a guarded motion's contact threshold (above the force estimate's noise of ~1-2 N)
 OVERSHOOT = 0.01  # m, a guarded motion aims this far past the expected contact
+SHORT = 0.001  # m, simulate mode checks a guarded motion this far short of its contact (the IK's tolerance)
 
 
 def _shift(H: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -97,6 +98,8 @@ class Leave(CellSkill):
 
 def _H_PT(ctx: SkillContext, obj: str) -> np.ndarray:
     """The task frame in the carried object's frame."""
+    if obj not in ctx.in_hand:
+        raise WorldStateError(f"object {obj!r}: not carried (nothing to place; pick it up first)")
     return inv(ctx.in_hand[obj]) @ ctx.cell.H_A_task(ctx.tool)
 
 
@@ -192,7 +195,8 @@ class PickUpGroupFromStorage(SkillSequence):
             H_AP = ctx.cell.H_A_task("nut_tool")
             return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {part}"),
                            MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
-                                      guard_force=GUARD_FORCE, H_BT_check=H_BT, what=f"{part}'s top face"),
+                                      guard_force=GUARD_FORCE, H_BT_check=_shift(H_BT, up * SHORT / LIFT),
+                                      what=f"{part}'s top face"),
                            Magnet(True), Take(o.id, "nut_tool", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
         if o.type == "screw":
             return [PickUpScrew(part)]
@@ -223,7 +227,8 @@ class PickUpScrew(SkillSequence):
         H_AP = ctx.cell.H_A_task("screwdriver") @ inv(pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT)))
         return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {self.part}"),
                        MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
-                                  guard_force=GUARD_FORCE, H_BT_check=H_BT, what=f"{self.part}'s head"),
+                                  guard_force=GUARD_FORCE, H_BT_check=_shift(H_BT, up * SHORT / LIFT),
+                                  what=f"{self.part}'s head"),
                        Magnet(True), Take(o.id, "screwdriver", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
 
 
@@ -250,7 +255,8 @@ class PlaceGroupOnAssembly(SkillSequence):
         back = -H_BT[:3, 2] * APPROACH  # out along the approach, away from the part
         return [MoveFree(_shift(H_BT, -d * APPROACH), what=f"{part} before its goal"),
                 MoveLinear(_shift(H_BT, d * OVERSHOOT), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE,
-                           contact="required", stiffness=moves.SOFT, H_BT_check=H_BT, what=f"{part} onto the assembly"),
+                           contact="required", stiffness=moves.SOFT, H_BT_check=_shift(H_BT, -d * SHORT),
+                           what=f"{part} onto the assembly"),
                 Release(min(g.width + OPEN_MARGIN, 0.11)), Leave(o.id, self.state, H_BT),
                 MoveLinear(_shift(H_BT, back), what="back off")]
 
@@ -341,7 +347,7 @@ class DriveScrew(SkillSequence):
         into = ctx.world.by_part(conn.bracket).id
         return [MoveFree(_shift(H_BT, -d * (0.016 + APPROACH)), what=f"{screw} before its hole"),
                 MoveLinear(_shift(H_BT, d * 0.002), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE * 2,
-                           stiffness=moves.SOFT, H_BT_check=H_BT, what=f"{screw} into its hole"),
+                           stiffness=moves.SOFT, H_BT_check=_shift(H_BT, -d * SHORT), what=f"{screw} into its hole"),
                 Tighten(), Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=into),
                 _JoinGroups(conn), MoveLinear(_shift(H_BT, -d * APPROACH), what="the bit out")]
 

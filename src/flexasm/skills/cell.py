@@ -59,8 +59,12 @@ class GripperGrasp:
 class CellModel:
     """What the skills plan with. `steps` are the planner's steps (`flexasm.planning.planner.Step`)."""
 
-    def __init__(self, product: Product, steps, layout: CellLayout = CellLayout(), arm: str = "iiwa14"):
+    def __init__(self, product: Product, steps, layout: CellLayout = CellLayout(), arm: str = "iiwa14",
+                 fixture_yaw: float = 0.0):
+        """fixture_yaw: rad, the product turned about the fixture's vertical axis (the simulate mode tries
+        the turns that keep the base part along the fixture: 0 and pi)."""
         self.product, self.steps, self.layout, self.arm = product, list(steps), layout, arm
+        self.fixture_yaw = float(fixture_yaw)
         self.robot_model = RobotModel.bundled(arm)
         self.joint_names = tuple(S.ARM_PREFIX + j for j in self.robot_model.joint_names)
         self.parts = {p.name: p for p in product.parts}
@@ -76,7 +80,10 @@ class CellModel:
                                                       R.T @ np.array(g["approach"]), g["opening_mm"] * 1e-3)
         stored = [self._stored(p) for p in product.parts]
         base = product.parts[product.base].name
-        self.H_BW = fixture_pose(layout, stored[product.base])
+        c, sy = np.cos(fixture_yaw), np.sin(fixture_yaw)
+        centre = np.array([*layout.fixture_centre_xy, 0.0])
+        turn = pose(np.array([[c, -sy, 0.0], [sy, c, 0.0], [0.0, 0.0, 1.0]]), centre) @ pose(p=-centre)
+        self.H_BW = turn @ fixture_pose(layout, stored[product.base])
         self.nominal = {k: v for k, v in storage_poses(layout, [s for s in stored if s.name != base]).items()}
         self.nominal[base] = self.H_BW @ self.parts[base].H_WP
         self.tool_rest = tool_rest_poses(layout)  # H_B_K of each tool in the rack
@@ -141,7 +148,7 @@ class CellModel:
         gripper = spec.body("gripper")
         if tool is not None:
             spec.delete(spec.body(tool))
-            S.add_tool(gripper, tool, self.H_AK, free=False)
+            S._add_tool(gripper, tool, self.H_AK, free=False)
         for oid, H_AP in in_hand.items():  # a carried part rides on the gripper body (frame A)
             shape = self._shape(world.get(oid).part)
             boxes = shape.get("boxes")

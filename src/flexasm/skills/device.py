@@ -44,7 +44,7 @@ class MoveFree(CellSkill):
 
     def _plan(self, ctx: SkillContext, q0: np.ndarray):
         arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
-        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw={"restarts": 4, "rng": ctx.rng})
+        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw={"restarts": 12, "rng": ctx.rng})
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
         r = self._plan(ctx, ctx.q)
@@ -89,10 +89,11 @@ class MoveLinear(CellSkill):
         arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
         H0 = arm.fk(ctx.q)
         qs = [ctx.q]
-        for s in np.linspace(0.0, 1.0, 5)[1:]:
+        dist = float(np.linalg.norm(self.H_BT_check[:3, 3] - H0[:3, 3]))
+        for s in np.linspace(0.0, 1.0, 2 + int(dist / 0.01))[1:]:  # a check every centimetre
             H = self.H_BT_check.copy()
             H[:3, 3] = (1 - s) * H0[:3, 3] + s * self.H_BT_check[:3, 3]
-            r = solve_ik(arm, H, qs[-1], collision_margin=0.0, restarts=2, rng=ctx.rng)
+            r = solve_ik(arm, H, qs[-1], collision_margin=0.0)
             if not r.success or np.max(np.abs(r.q - qs[-1])) > 0.5:
                 why = f"{r.reason}" if not r.success else "the IK branch jumps"
                 return self._result(SkillMode.SIMULATE, SkillOutcome.UNREACHABLE,
@@ -100,7 +101,6 @@ class MoveLinear(CellSkill):
                                     f"{list(r.contacts[:2])}"[:300], 0.0)
             qs.append(r.q)
         ctx.q = qs[-1]
-        dist = float(np.linalg.norm(self.H_BT_check[:3, 3] - H0[:3, 3]))
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "reachable", dist / self.speed + 0.3)
 
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
