@@ -291,7 +291,8 @@ def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14")
     arm_spec, robot = _arm_spec(arm)
     spec.attach(arm_spec, prefix=ARM_PREFIX, frame=spec.worldbody.add_frame(pos=[0, 0, layout.table_top_z]))
     flange = spec.body(ARM_PREFIX + robot.flange_body)
-    flange.add_site(name="task", size=[0.003] * 3, rgba=[0, 1, 0, 1])  # the controller's task frame
+    # the controller's task frame (the simulator moves it: set_tcp); it starts at the gripper's tcp
+    flange.add_site(name="task", pos=[0, 0, TCP_Z], size=[0.003] * 3, rgba=[0, 1, 0, 1])
     _add_gripper(spec, flange)
     for name, H in tool_rest_poses(layout).items():
         _add_tool(spec.worldbody, name, H, free)

@@ -352,6 +352,7 @@ class BuildRobot:
                                                    max_angular_velocity=c.max_angular_velocity))
 
     def _apply_tcp(self) -> None:
+        self.m.site_sameframe[self.task_site] = 0  # MuJoCo's shortcut for a site at its body's frame: off
         self.m.site_pos[self.task_site] = self._H_AD[:3, 3]
         self.m.site_quat[self.task_site] = quat(self._H_AD[:3, :3])
 
