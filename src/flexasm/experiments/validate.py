@@ -25,7 +25,7 @@ from flexasm.skills.engine import SkillContext
 from flexasm.world.cell import CellLayout
 
 HOME_Q = np.array([0.0, -0.35, 0.0, -1.9, 0.0, 0.85, 0.0])  # rad, the iiwa's start posture: flange down
-FIXTURE_TURNS = (0.0, np.pi)  # rad
+FIXTURE_TURNS = (0.0, np.pi, np.pi / 2, -np.pi / 2)  # rad, tried in this order
 
 
 @dataclass

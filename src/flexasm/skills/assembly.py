@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexasm.motion.ik import solve_ik
 from flexasm.planning.kit import SCREW_HEAD_HEIGHT
 from flexasm.robot import scene as S
 from flexasm.skills import moves
@@ -94,6 +95,35 @@ class Leave(CellSkill):
         ctx.world.set_pose(self.obj, H_BT @ inv(H_AT) @ H_AP)
         if self.join_to is not None and ctx.world.get(self.obj).group != ctx.world.get(self.join_to).group:
             ctx.world.join(self.join_to, self.obj)
+
+
+# Turns about a part's own z (the tool's axis) that leave it the same: the slot nut (16 x 15 mm block with a
+# square hole) a half turn, the screw (square head and shank) a quarter turn.
+SYMMETRY = {"slot_nut": 2, "screw": 4}
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return pose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
+
+
+def _reachable_turn(ctx: SkillContext, H_BP: np.ndarray, H_PT: np.ndarray, part_type: str) -> np.ndarray:
+    """The task frame for a part at H_BP, over the part's symmetric turns about its z: the turn whose inverse
+    kinematics (believed scene, seeded from the current joints) lands nearest the current joints; the
+    untouched one if none is reachable (the motion skill then says why)."""
+    m = SYMMETRY.get(part_type, 1)
+    cands = [H_BP @ _rot_z(2 * np.pi * k / m) @ H_PT for k in range(m)]
+    if m == 1:
+        return cands[0]
+    arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
+    q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
+    best, cost = cands[0], np.inf
+    for H in cands:
+        r = solve_ik(arm, H, q0, collision_margin=0.0, restarts=4, rng=ctx.rng)
+        c = float(np.abs(r.q - q0).sum()) if r.success else np.inf
+        if c < cost:
+            best, cost = H, c
+    return best
 
 
 def _H_PT(ctx: SkillContext, obj: str) -> np.ndarray:
@@ -189,10 +219,13 @@ class PickUpGroupFromStorage(SkillSequence):
         part = self.step.grasp.get("part", self.step.moving[0])
         o = ctx.world.by_part(part)
         if o.type == "slot_nut":
-            kids = [] if ctx.tool == "nut_tool" else [PickUpTool("nut_tool")]
-            H_BT = o.H_WO  # the blade's tip on the nut's top face: tip frame = nut frame
+            if ctx.tool != "nut_tool":
+                return [PickUpTool("nut_tool"), PickUpGroupFromStorage(self.step)]
+            # the blade's tip on the nut's top face: tip frame = nut frame, up to the nut's symmetric turn
+            H_BT = _reachable_turn(ctx, o.H_WO, np.eye(4), o.type)
             up = np.array([0.0, 0.0, LIFT])
-            H_AP = ctx.cell.H_A_task("nut_tool")
+            H_AP = ctx.cell.H_A_task("nut_tool") @ inv(inv(o.H_WO) @ H_BT)
+            kids = []
             return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {part}"),
                            MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
                                       guard_force=GUARD_FORCE, H_BT_check=_shift(H_BT, up * SHORT / LIFT),
@@ -221,10 +254,13 @@ class PickUpScrew(SkillSequence):
 
     def children(self, ctx, mode):
         o = ctx.world.by_part(self.part)
-        kids = [] if ctx.tool == "screwdriver" else [PickUpTool("screwdriver")]
-        H_BT = o.H_WO @ pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT))  # the bit on the head's top, tip z = screw z
+        if ctx.tool != "screwdriver":
+            return [PickUpTool("screwdriver"), PickUpScrew(self.part)]
+        # the bit on the head's top, tip z = screw z, up to the screw's symmetric turn
+        H_BT = _reachable_turn(ctx, o.H_WO, pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT)), o.type)
         up = np.array([0.0, 0.0, LIFT])
-        H_AP = ctx.cell.H_A_task("screwdriver") @ inv(pose(p=(0.0, 0.0, -SCREW_HEAD_HEIGHT)))
+        H_AP = ctx.cell.H_A_task("screwdriver") @ inv(inv(o.H_WO) @ H_BT)
+        kids = []
         return kids + [MoveFree(_shift(H_BT, up / 2), what=f"above {self.part}"),
                        MoveLinear(_shift(H_BT, np.array([0.0, 0.0, -0.002])), speed=moves.CONTACT_SPEED,
                                   guard_force=GUARD_FORCE, H_BT_check=_shift(H_BT, up * SHORT / LIFT),
@@ -299,8 +335,9 @@ class PlaceSlotNutIntoProfile(SkillSequence):
         nut = self.step.moving[0]
         H_BN, out = _slot_entry(ctx, self.step, nut)
         d = _direction_B(ctx, self.step)
-        H_BT = H_BN @ _H_PT(ctx, ctx.world.by_part(nut).id)
-        return [MoveFree(_shift(H_BT, -d * out), what=f"{nut} at its slot's end")]
+        o = ctx.world.by_part(nut)
+        H_BT = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
+        return [MoveFree(H_BT, what=f"{nut} at its slot's end")]
 
 
 class MoveSlotNutInProfile(SkillSequence):
@@ -318,8 +355,11 @@ class MoveSlotNutInProfile(SkillSequence):
     def children(self, ctx, mode):
         nut = self.step.moving[0]
         o = ctx.world.by_part(nut)
-        H_BN, _ = _slot_entry(ctx, self.step, nut)
-        H_BT = H_BN @ _H_PT(ctx, o.id)
+        H_BN, out = _slot_entry(ctx, self.step, nut)
+        d = _direction_B(ctx, self.step)
+        # the same turn as at the slot's end (where PlaceSlotNutIntoProfile brought it): along the slot from there
+        H_BT = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
+        H_BT = _shift(H_BT, d * out)
         conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
         out_of_slot = -H_BT[:3, 2] * APPROACH  # the blade leaves through the opening, against the nut's z
         return [MoveLinear(H_BT, speed=moves.CONTACT_SPEED, stiffness=moves.SOFT, what=f"{nut} along the slot"),
@@ -342,7 +382,7 @@ class DriveScrew(SkillSequence):
         screw = self.step.moving[0]
         o = ctx.world.by_part(screw)
         d = _direction_B(ctx, self.step)
-        H_BT = ctx.cell.goal_pose(screw, ctx.world) @ _H_PT(ctx, o.id)
+        H_BT = _reachable_turn(ctx, ctx.cell.goal_pose(screw, ctx.world), _H_PT(ctx, o.id), o.type)
         conn = next(c for c in ctx.cell.product.connections if c.screw == screw)
         into = ctx.world.by_part(conn.bracket).id
         return [MoveFree(_shift(H_BT, -d * (0.016 + APPROACH)), what=f"{screw} before its hole"),
