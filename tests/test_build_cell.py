@@ -2,6 +2,7 @@
 tau_ext is noise-level where nothing external acts, joint commands arrive, the tool changer couples only at
 the coupling, and a screw is driven only where it sits in its nut."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -10,6 +11,8 @@ from flexasm.planning import kit
 from flexasm.planning.planner import plan
 from flexasm.planning.spec import load_product
 from flexasm.robot.interface import NO_OSCILLATION, Gripper, ImpedanceCommand, JointCommand, RobotInterface, ToolChanger
+from flexasm.robot.kinematics import RobotModel
+from flexasm.robot.scene import tool_tip_pose_K
 from flexasm.sim.build_cell import BuildCell
 from flexasm.sim.workcell import SensorConfig
 from flexasm.world.cell import CellLayout
@@ -139,3 +142,167 @@ def test_release_lets_the_part_go(lifted):
         r.measure()
     assert not r.gripper.grasped and r.gripper.width > 0.07
     assert cell.true_pose("P2")[2, 3] < z - 0.01  # it falls back onto the table
+
+
+ROBOT = RobotModel.iiwa14()
+
+
+def _ik(H_BF, H_AF, q0, iters=200):
+    """Joint angles that put the frame F (H_AF on the flange) at H_BF (damped least squares)."""
+    q = np.array(q0, float)
+    for _ in range(iters):
+        H = ROBOT.fk(q, H_AF)
+        e = np.concatenate([H_BF[:3, 3] - H[:3, 3], se3.log_so3(H_BF[:3, :3] @ H[:3, :3].T)])
+        if np.linalg.norm(e) < 1e-10:
+            break
+        J = ROBOT.jacobian(q, H_AF)
+        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(6), e), ROBOT.q_min, ROBOT.q_max)
+    return q if np.linalg.norm(e) < 1e-7 else None
+
+
+def _ik_about_z(H_BF, H_AF, seeds):
+    """IK of H_BF turned about its own z by a quarter turn at a time (a tool tip's free axis)."""
+    for k in range(4):
+        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+        turn = se3.make_pose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+        for seed in seeds:
+            q = _ik(H_BF @ turn, H_AF, seed)
+            if q is not None:
+                return q
+    raise AssertionError("unreachable")
+
+
+def _teleport_arm(cell, q):
+    """Ground truth, test only: put the arm at q and hold it there."""
+    r, d = cell.robot, cell.data
+    d.qpos[r.qpos_ids], d.qvel[r.dof_ids] = q, 0.0
+    mujoco.mj_forward(cell.model, d)
+    if r.changer.tool is not None:  # the coupled tool comes along
+        _place(cell, r.changer.tool, _H_flange(cell) @ _H_A_K(cell))
+    r.command(JointCommand(q=q))
+    r.joint.reset(q)
+
+
+def _place(cell, name, H):
+    """Ground truth, test only: put the free body `name` at H, at rest."""
+    m, d = cell.model, cell.data
+    j = m.joint(f"{name}/free").id
+    a, v = m.jnt_qposadr[j], m.jnt_dofadr[j]
+    d.qpos[a:a + 3] = H[:3, 3]
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(H[:3, :3]).ravel())
+    d.qpos[a + 3:a + 7] = q
+    d.qvel[v:v + 6] = 0.0
+    mujoco.mj_forward(m, d)
+
+
+def _H_A_K(cell):
+    return cell.robot.H_gripper_K  # the gripper body sits at the flange frame
+
+
+def _couple(cell, tool):
+    """The arm moved (teleported) to the tool's rack coupling; the changer locks it."""
+    r = cell.robot
+    H_rest = cell.nominal_poses()[tool]
+    q = _ik(H_rest, _H_A_K(cell), r.q_start)
+    _teleport_arm(cell, q)
+    for _ in range(3):
+        r.measure()
+    return r.changer.lock()
+
+
+def test_changer_locks_only_at_the_coupling(product):
+    cell = _cell(product)
+    r = cell.robot
+    H_rest = cell.nominal_poses()["nut_tool"]
+    away = H_rest @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.02])  # 2 cm short of the plate
+    _teleport_arm(cell, _ik(away, _H_A_K(cell), r.q_start))
+    for _ in range(3):
+        r.measure()
+    assert r.changer.lock() is None and r.changer.tool is None
+    assert _couple(cell, "nut_tool") == "nut_tool" and r.changer.tool == "nut_tool"
+    q_up = _ik(H_rest @ se3.make_pose(np.eye(3), [0.0, 0.05, -0.03]), _H_A_K(cell), r.measure().q)
+    r.command(JointCommand(q=q_up))
+    for _ in range(60):
+        r.measure()
+    H_K = _H_flange(cell) @ _H_A_K(cell)
+    E = se3.inv(H_K) @ cell.true_pose("nut_tool")
+    assert np.linalg.norm(E[:3, 3]) < 1e-3  # the tool comes along, at its coupling
+    assert cell.true_pose("nut_tool")[2, 3] - H_rest[2, 3] > 0.04
+    assert r.changer.lock() == "nut_tool"  # locking again keeps it
+    assert r.changer.lock() is not None
+    r.changer.unlock()
+    assert r.changer.tool is None
+    z = cell.true_pose("nut_tool")[2, 3]
+    for _ in range(10):
+        r.measure()
+    assert cell.true_pose("nut_tool")[2, 3] < z - 0.01  # away from its rack, an unlocked tool falls
+
+
+def _goal_in_B(cell, name):
+    p = cell.product
+    base = p.parts[p.base]
+    return cell.true_pose(base.name) @ se3.inv(base.H_WP) @ p.parts[p.index(name)].H_WP
+
+
+def test_drive_screw_only_where_the_screw_sits_in_its_nut(product):
+    cell = _cell(product)
+    r = cell.robot
+    assert _couple(cell, "screwdriver") == "screwdriver"
+    H_A_tip = _H_A_K(cell) @ tool_tip_pose_K("screwdriver")
+    r.set_tcp(H_A_tip)
+    head = se3.make_pose(np.eye(3), [0.0, 0.0, -kit.SCREW_HEAD_HEIGHT])  # the bit on the head's top
+    H_goal = _goal_in_B(cell, "S1a")
+    for offset, expected in ((0.002, False), (0.0, True)):
+        r.magnet(False)
+        H_s = H_goal @ se3.make_pose(np.eye(3), [offset, 0.0, 0.0])  # along the slot, off the nut's hole
+        _teleport_arm(cell, _ik_about_z(H_s @ head, H_A_tip, (r.q_start, cell.data.qpos[r.qpos_ids])))
+        for name in ("P2", "B1", "N1a"):  # the joint's parts at their goals (ground truth, test only)
+            _place(cell, name, _goal_in_B(cell, name))
+        _place(cell, "S1a", H_s)
+        r.magnet(True)
+        assert r.magnet_latched == "S1a"
+        assert r.drive_screw() is expected
+        assert cell.fastened("S1a") is expected and cell.fastened("B1") is expected
+    r.changer.unlock()
+    r.command(JointCommand(q=r.measure().q + np.array([0.0, -0.1, 0.0, 0.1, 0.0, 0.0, 0.0])))
+    for _ in range(30):
+        r.measure()
+    # fastened, the screw stays in the joint when the screwdriver leaves
+    E = se3.inv(_goal_in_B(cell, "S1a")) @ cell.true_pose("S1a")
+    assert np.linalg.norm(E[:3, 3]) < 0.5e-3
+    dp, _ = cell.goal_errors()["S1a"]
+    assert dp < 0.5e-3
+
+
+def test_magnet_takes_a_nut_and_a_slot_holds_it(product):
+    cell = _cell(product)
+    r = cell.robot
+    assert _couple(cell, "nut_tool") == "nut_tool"
+    H_A_tip = _H_A_K(cell) @ tool_tip_pose_K("nut_tool")
+    r.set_tcp(H_A_tip)
+    H_nut = cell.true_pose("N1a")  # the blade on the nut's top face (z = 0 of the nut frame), along its z
+    q = _ik_about_z(H_nut, H_A_tip, (r.q_start, cell.data.qpos[r.qpos_ids]))
+    _teleport_arm(cell, q)
+    r.magnet(True)
+    assert r.magnet_latched == "N1a"
+    q_up = _ik(r.robot_pose_of_tcp() @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.03]), H_A_tip, q)
+    r.command(JointCommand(q=q_up))
+    for _ in range(40):
+        r.measure()
+    assert cell.true_pose("N1a")[2, 3] - H_nut[2, 3] == pytest.approx(0.03, abs=2e-3)
+    r.magnet(False)  # in the air: it falls
+    z = cell.true_pose("N1a")[2, 3]
+    for _ in range(8):
+        r.measure()
+    assert cell.true_pose("N1a")[2, 3] < z - 0.01
+    # let go inside the base profile's slot (placed there, ground truth): the spring ball holds it
+    H_slot = _goal_in_B(cell, "N1a")
+    _teleport_arm(cell, _ik_about_z(H_slot, H_A_tip, (q, r.q_start)))
+    _place(cell, "N1a", H_slot)
+    r.magnet(True)
+    r.magnet(False)
+    assert cell.welds.active("nut/N1a/P1")
+    for _ in range(15):
+        r.measure()
+    assert np.linalg.norm(cell.true_pose("N1a")[:3, 3] - H_slot[:3, 3]) < 0.1e-3

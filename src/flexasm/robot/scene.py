@@ -245,7 +245,8 @@ def _add_environment(spec: mujoco.MjSpec, layout: CellLayout) -> None:
     for name, H in tool_rest_poses(layout).items():
         p = H[:3, :3] @ np.array([0.0, 0.0, TOOL_SHAFT_Z + TOOL_SHAFT_HALF + 0.008]) + H[:3, 3]
         height = H[2, 3] - z
-        _env_box(wb, f"rack/{name}", (p[0], p[1], z + height / 2), (0.03, 0.005, height / 2),
+        half = np.abs(H[:3, :3]) @ np.array([0.03, 0.0, 0.005])  # wide along x_K, thin along z_K
+        _env_box(wb, f"rack/{name}", (p[0], p[1], z + height / 2), (half[0], half[1], height / 2),
                  rgba=(0.4, 0.4, 0.45, 1))
 
 

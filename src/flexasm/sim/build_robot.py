@@ -30,7 +30,7 @@ import numpy as np
 from flexasm.errors import ConfigError
 from flexasm.geometry import se3
 from flexasm.robot.interface import ImpedanceCommand, JointCommand, Measurement, RobotStatus
-from flexasm.robot.scene import ARM_PREFIX, WSG_MAX_FORCE, WSG_MIN_FORCE, WSG_STROKE, quat
+from flexasm.robot.scene import ARM_PREFIX, NUT_BLADE_HALF, WSG_MAX_FORCE, WSG_MIN_FORCE, WSG_STROKE, quat
 from flexasm.sim.controller import CartesianImpedanceController, ControllerConfig, JointImpedanceController
 from flexasm.sim.robot import _CONTACT_TYPES, ForceWatch
 from flexasm.sim.workcell import SensorConfig
@@ -332,6 +332,12 @@ class BuildRobot:
         self.cart._p_sp = None
         self.joint.reset(self.d.qpos[self.qpos_ids])
 
+    def robot_pose_of_tcp(self) -> np.ndarray:
+        """H_BD of the task frame at the present joints (the arm's own forward kinematics, as a real
+        controller reports its tool frame's pose)."""
+        d = self.d
+        return se3.make_pose(d.site_xmat[self.task_site].reshape(3, 3), d.site_xpos[self.task_site])
+
     # -- tool frame and load data ---------------------------------------------------------------------
     def set_tcp(self, H_AD: np.ndarray) -> None:
         """The task frame of Cartesian commands (flange to TCP, a real controller's tool frame). A Cartesian
@@ -399,12 +405,15 @@ class BuildRobot:
             return
         d = self.d
         tip = self.site_id(f"{tool}/tip")
-        p = d.site_xpos[tip]
+        R_tip = d.site_xmat[tip].reshape(3, 3)
+        # the tip's end face: along the blade (it spans a nut's hole), or the bit's centre
+        along = np.linspace(-NUT_BLADE_HALF[0], NUT_BLADE_HALF[0], 5) if tool == "nut_tool" else np.zeros(1)
+        points = d.site_xpos[tip] + along[:, None] * R_tip[:, 0]
         kind = "slot_nut" if tool == "nut_tool" else "screw"
         best, best_dist = None, MAGNET_RANGE
         for name in self.cell.parts_of_type(kind):
             H = se3.inv(self.cell.true_pose(name))
-            dist = _point_box_distance(H[:3, :3] @ p + H[:3, 3], self.cell.boxes[name])
+            dist = min(_point_box_distance(H[:3, :3] @ p + H[:3, 3], self.cell.boxes[name]) for p in points)
             if dist <= best_dist:
                 best, best_dist = name, dist
         if best is not None and not self.cell.fastened(best):

@@ -63,10 +63,10 @@ class CellLayout:
     # storage area (a region of the table, on the arm's left)
     storage_lo_xy: tuple[float, float] = (0.25, 0.22)
     storage_hi_xy: tuple[float, float] = (0.68, 0.58)
-    # tool rack: the coupling frames K of the tools at rest, (x, y, z); the tools hang from a bar behind them
-    # (-y), their coupling faces towards +y, shafts down
-    nut_tool_rest_xyz: tuple[float, float, float] = (0.35, -0.50, 0.20)
-    screwdriver_rest_xyz: tuple[float, float, float] = (0.50, -0.50, 0.20)
+    # tool rack: the coupling frames K of the tools at rest, (x, y, z); each tool hangs in front of a post
+    # beyond it (+x), its coupling face towards the arm (-x), its shaft down
+    nut_tool_rest_xyz: tuple[float, float, float] = (0.50, -0.42, 0.20)
+    screwdriver_rest_xyz: tuple[float, float, float] = (0.50, -0.55, 0.20)
     # screw holder: a block with a row of square holes along x; screws stand head up in them
     screw_holder_centre_xy: tuple[float, float] = (0.60, -0.30)
     screw_holder_height: float = 0.025  # m, deeper than the 16 mm shank
@@ -257,9 +257,10 @@ def fixture_pose(layout: CellLayout, base_part: StoredPart) -> np.ndarray:
 
 def tool_rest_poses(layout: CellLayout) -> dict[str, np.ndarray]:
     """H_B_K of each tool's coupling frame at rest in the rack: the frame the gripper's coupling has with the
-    flange pointing down and the flange x along B's x (`flexasm.robot.scene`: z_K = y_A, x_K = x_A)."""
-    # z_A = -z_B, x_A = x_B -> y_A = -y_B; K: x = x_A, y = z_K x x_K = -z_A = +z_B, z = y_A = -y_B
-    R = np.column_stack([(1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)])
+    flange pointing down and the flange x along B's y (`flexasm.robot.scene`: z_K = y_A, x_K = x_A), a quarter
+    turn about the flange axis from the arm's home posture."""
+    # z_A = -z_B, x_A = y_B -> y_A = x_B; K: x = x_A = y_B, z = y_A = x_B, y = z x x = z_B
+    R = np.column_stack([(0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)])
     return {"nut_tool": _pose(R, layout.nut_tool_rest_xyz), "screwdriver": _pose(R, layout.screwdriver_rest_xyz)}
 
 
