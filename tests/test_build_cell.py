@@ -193,6 +193,7 @@ def _place(cell, name, H):
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(H[:3, :3]).ravel())
     d.qpos[a + 3:a + 7] = q
     d.qvel[v:v + 6] = 0.0
+    cell.wake(name)
     mujoco.mj_forward(m, d)
 
 
@@ -306,3 +307,23 @@ def test_magnet_takes_a_nut_and_a_slot_holds_it(product):
     for _ in range(15):
         r.measure()
     assert np.linalg.norm(cell.true_pose("N1a")[:3, 3] - H_slot[:3, 3]) < 0.1e-3
+
+
+def test_offsets_are_bounded_and_the_parts_rest(product):
+    cell = _cell(product, seed=3)
+    nominal = cell.nominal_poses()
+    lay = cell.layout
+    for name in cell.part_bodies:
+        d = cell.true_pose(name)[:3, 3] - nominal[name][:3, 3]
+        assert np.all(np.abs(d[:2]) <= lay.offset_max + 1e-12) and abs(d[2]) < 1e-12, name
+        E = se3.inv(nominal[name]) @ cell.true_pose(name)
+        assert np.linalg.norm(se3.log_so3(E[:3, :3])) <= lay.yaw_max + 1e-9
+    start = {n: cell.true_pose(n) for n in cell.part_bodies}
+    for _ in range(17):  # 0.5 s
+        cell.robot.measure()
+    d = cell.data
+    assert max([-c.dist for c in d.contact[: d.ncon]] + [0.0]) < 0.5e-3
+    for n, H in start.items():
+        assert np.linalg.norm(cell.true_pose(n)[:3, 3] - H[:3, 3]) < 1e-3, n
+    errors = cell.goal_errors()
+    assert set(errors) == set(cell.part_bodies) - {"P1"}

@@ -109,3 +109,14 @@ def test_static_scene_for_validation(lshape):
     # the fingers collide with parts, parts with each other
     assert m.geom_contype[finger] & m.geom_conaffinity[part] == GRIPPER
     assert m.geom_contype[part] & m.geom_conaffinity[part] == PART
+
+
+@pytest.mark.parametrize("name", ["flat-frame", "frame-3d", "s-shape", "t-shape"])
+def test_every_shipped_kit_product_finds_its_places(name):
+    product = load_product(name)
+    parts = stored_parts(product, planned_approaches(product))
+    base = product.parts[product.base].name
+    layout = CellLayout()
+    poses = storage_poses(layout, [p for p in parts if p.name != base])
+    assert len(poses) == len(parts) - 1
+    fixture_pose(layout, next(p for p in parts if p.name == base))

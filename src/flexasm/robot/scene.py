@@ -32,7 +32,7 @@ import numpy as np
 
 from flexasm.errors import ConfigError
 from flexasm.robot.kinematics import BUNDLED_ARMS, RobotModel, bundled_arm
-from flexasm.world.cell import CellLayout, nut_slot_xy, screw_hole_xy, tool_rest_poses
+from flexasm.world.cell import CellLayout, tool_rest_poses
 
 ARM_PREFIX = "arm/"
 ENV, ARM, GRIPPER, TOOL, PART = 1, 2, 4, 8, 16
@@ -222,25 +222,29 @@ def _add_environment(spec: mujoco.MjSpec, layout: CellLayout) -> None:
     (fx, fy), (fhx, fhy) = layout.fixture_centre_xy, layout.fixture_half_xy
     _env_box(wb, "fixture", (fx, fy, z + layout.fixture_height / 2), (fhx, fhy, layout.fixture_height / 2),
              rgba=(0.35, 0.35, 0.4, 1))
-    # nut tray: a plate under the row of slots
-    n = layout.nut_tray_slots
-    x0, x1 = nut_slot_xy(layout, 0)[0], nut_slot_xy(layout, n - 1)[0]
-    _env_box(wb, "nut_tray", (0.5 * (x0 + x1), layout.nut_tray_centre_xy[1], z + layout.nut_tray_height / 2),
-             (0.5 * (x1 - x0) + 0.02, 0.02, layout.nut_tray_height / 2), rgba=(0.3, 0.5, 0.3, 1))
-    # screw holder: two bars along x and spacers between the square holes
-    k, s, pitch = layout.screw_holder_holes, layout.screw_hole_side / 2, layout.screw_holder_pitch
-    cy, hh = layout.screw_holder_centre_xy[1], layout.screw_holder_height / 2
-    xs = [screw_hole_xy(layout, i)[0] for i in range(k)]
-    bar = 0.01  # m, half-width of each side bar
+    # nut tray: a plate under the grid of slots
+    (cols, rows), pitch = layout.nut_tray_grid, layout.nut_tray_pitch
+    _env_box(wb, "nut_tray", (*layout.nut_tray_centre_xy, z + layout.nut_tray_height / 2),
+             (0.5 * (cols - 1) * pitch + 0.015, 0.5 * (rows - 1) * pitch + 0.015, layout.nut_tray_height / 2),
+             rgba=(0.3, 0.5, 0.3, 1))
+    # screw holder: bars along x between and beside the rows of square holes, spacers between the holes
+    (cols, rows), pitch = layout.screw_holder_grid, layout.screw_holder_pitch
+    s, hh = layout.screw_hole_side / 2, layout.screw_holder_height / 2
+    cx, cy = layout.screw_holder_centre_xy
+    xs = [cx + (i - 0.5 * (cols - 1)) * pitch for i in range(cols)]
+    ys = [cy + (j - 0.5 * (rows - 1)) * pitch for j in range(rows)]
     x_lo, x_hi = xs[0] - pitch / 2, xs[-1] + pitch / 2
-    for j, sign in enumerate((1.0, -1.0)):
-        _env_box(wb, f"screw_holder/bar{j}", (0.5 * (x_lo + x_hi), cy + sign * (s + bar), z + hh),
-                 (0.5 * (x_hi - x_lo), bar, hh), rgba=(0.5, 0.4, 0.3, 1))
-    edges = [x_lo] + [x for xi in xs for x in (xi - s, xi + s)] + [x_hi]
-    for j in range(0, len(edges), 2):
-        a, b = edges[j], edges[j + 1]
-        _env_box(wb, f"screw_holder/spacer{j // 2}", (0.5 * (a + b), cy, z + hh), (0.5 * (b - a), s, hh),
-                 rgba=(0.5, 0.4, 0.3, 1))
+    y_edges = [ys[0] - pitch / 2] + [y for yj in ys for y in (yj - s, yj + s)] + [ys[-1] + pitch / 2]
+    for j in range(0, len(y_edges), 2):
+        a, b = y_edges[j], y_edges[j + 1]
+        _env_box(wb, f"screw_holder/bar{j // 2}", (0.5 * (x_lo + x_hi), 0.5 * (a + b), z + hh),
+                 (0.5 * (x_hi - x_lo), 0.5 * (b - a), hh), rgba=(0.5, 0.4, 0.3, 1))
+    x_edges = [x_lo] + [x for xi in xs for x in (xi - s, xi + s)] + [x_hi]
+    for r, yr in enumerate(ys):
+        for j in range(0, len(x_edges), 2):
+            a, b = x_edges[j], x_edges[j + 1]
+            _env_box(wb, f"screw_holder/spacer{r}_{j // 2}", (0.5 * (a + b), yr, z + hh), (0.5 * (b - a), s, hh),
+                     rgba=(0.5, 0.4, 0.3, 1))
     # tool rack: a post behind each tool (beyond its far side along z_K), up to the coupling height
     for name, H in tool_rest_poses(layout).items():
         p = H[:3, :3] @ np.array([0.0, 0.0, TOOL_SHAFT_Z + TOOL_SHAFT_HALF + 0.008]) + H[:3, 3]

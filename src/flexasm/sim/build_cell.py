@@ -22,7 +22,7 @@ from flexasm.planning import kit
 from flexasm.planning.spec import Product
 from flexasm.robot.kinematics import BUNDLED_ARMS
 from flexasm.robot.scene import SceneObject, build_scene
-from flexasm.sim.build_robot import WELD_SOLIMP, WELD_SOLREF, BuildRobot, Welds, pose_of
+from flexasm.sim.build_robot import WELD_SOLIMP, WELD_SOLREF, BuildRobot, Welds, pose_of, wake
 from flexasm.sim.controller import ControllerConfig
 from flexasm.sim.workcell import SensorConfig
 from flexasm.world.cell import (TOOL_NAMES, CellLayout, StoredPart, apply_offset, fixture_pose, storage_poses,
@@ -74,7 +74,8 @@ class BuildCell:
 
     def __init__(self, product: Product, layout: CellLayout, rng: np.random.Generator,
                  offset_max: float | None = None, *, approaches: dict[str, np.ndarray] | None = None,
-                 sensor: SensorConfig = SensorConfig(), controller: ControllerConfig = ControllerConfig()):
+                 sensor: SensorConfig = SensorConfig(), controller: ControllerConfig = ControllerConfig(),
+                 sleep: bool = True):
         self.product, self.layout = product, layout
         offset = layout.offset_max if offset_max is None else float(offset_max)
         if not offset >= 0:
@@ -108,6 +109,8 @@ class BuildCell:
             objects.append(SceneObject(p.name, true[p.name], placed.geom.mass,
                                        boxes=None if mesh is not None else p.boxes, mesh=mesh, com=p.com))
         spec = build_scene(layout, objects, free=True)
+        if sleep:  # MuJoCo's sleeping islands: parts at rest in storage cost nothing until touched
+            spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
         self._add_welds(spec, parts)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -187,6 +190,11 @@ class BuildCell:
             out[name] = (float(np.linalg.norm(actual[:3, 3] - goal[:3, 3])),
                          float(np.linalg.norm(se3.log_so3(E[:3, :3]))))
         return out
+
+    def wake(self, name: str) -> None:
+        """Wake the part or tool `name` where MuJoCo's sleeping has put it to rest (after moving it by hand:
+        ground truth, tests only)."""
+        wake(self.model, self.data, self.part_bodies.get(name, self.tool_bodies.get(name)))
 
     def fastened(self, name: str) -> bool:
         """True when a driven screw joins `name` (its screw, nut, bracket or profile)."""

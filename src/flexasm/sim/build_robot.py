@@ -54,6 +54,19 @@ def pose_of(d: mujoco.MjData, body: int) -> np.ndarray:
     return se3.make_pose(d.xmat[body].reshape(3, 3), d.xpos[body])
 
 
+def wake(m: mujoco.MjModel, d: mujoco.MjData, body: int) -> None:
+    """Wake the body's tree where MuJoCo's sleeping has put it to rest (a tree asleep has zero velocity; a
+    user's non-zero velocity wakes it, here 1e-12 m/s or rad/s on one dof), and restart an awake tree's
+    count of still steps (`mjMINAWAKE`), so that a part let go at rest does not fall asleep in the air."""
+    tree = int(m.body_treeid[body])
+    if tree < 0 or m.tree_dofnum[tree] == 0:
+        return
+    if d.tree_asleep[tree] >= 0:
+        d.qvel[m.tree_dofadr[tree]] += 1e-12
+    else:
+        d.tree_asleep[tree] = -(mujoco.mjMINAWAKE + 1)
+
+
 class Welds:
     """The cell's weld equalities by name: `on(name)` welds body2 to body1 at their present relative pose (or
     at `H_12`, body2's pose in body1), `off(name)` releases it."""
@@ -75,6 +88,8 @@ class Welds:
     def on(self, name: str, H_12: np.ndarray | None = None) -> None:
         i = self.ids[name]
         b1, b2 = self.bodies(name)
+        wake(self.m, self.d, b1)
+        wake(self.m, self.d, b2)
         if H_12 is None:
             H_12 = se3.inv(pose_of(self.d, b1)) @ pose_of(self.d, b2)
         data = self.m.eq_data[i]
@@ -85,6 +100,8 @@ class Welds:
         self.d.eq_active[i] = 1
 
     def off(self, name: str) -> None:
+        for b in self.bodies(name):
+            wake(self.m, self.d, b)
         self.d.eq_active[self.ids[name]] = 0
 
 

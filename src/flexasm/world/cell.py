@@ -61,23 +61,23 @@ class CellLayout:
     fixture_half_xy: tuple[float, float] = (0.16, 0.07)
     fixture_height: float = 0.01  # m, plate thickness
     # storage area (a region of the table, on the arm's left)
-    storage_lo_xy: tuple[float, float] = (0.25, 0.22)
-    storage_hi_xy: tuple[float, float] = (0.68, 0.58)
+    storage_lo_xy: tuple[float, float] = (0.27, 0.22)
+    storage_hi_xy: tuple[float, float] = (0.70, 0.62)
     # tool rack: the coupling frames K of the tools at rest, (x, y, z); each tool hangs in front of a post
     # beyond it (+x), its coupling face towards the arm (-x), its shaft down
-    nut_tool_rest_xyz: tuple[float, float, float] = (0.50, -0.42, 0.20)
-    screwdriver_rest_xyz: tuple[float, float, float] = (0.50, -0.55, 0.20)
-    # screw holder: a block with a row of square holes along x; screws stand head up in them
-    screw_holder_centre_xy: tuple[float, float] = (0.60, -0.30)
+    nut_tool_rest_xyz: tuple[float, float, float] = (0.50, -0.45, 0.20)
+    screwdriver_rest_xyz: tuple[float, float, float] = (0.50, -0.58, 0.20)
+    # screw holder: a block with a grid of square holes (columns along x, rows along y); screws stand head up
+    screw_holder_centre_xy: tuple[float, float] = (0.45, -0.345)
     screw_holder_height: float = 0.025  # m, deeper than the 16 mm shank
-    screw_holder_holes: int = 6
-    screw_holder_pitch: float = 0.03  # m, hole to hole (14 mm heads, the nut tool's blade beside them)
+    screw_holder_grid: tuple[int, int] = (8, 2)  # columns, rows: the 16 screws of frame-3d
+    screw_holder_pitch: float = 0.03  # m, hole to hole (14 mm heads)
     screw_hole_side: float = 9.0e-3  # m, square hole for the 7.8 mm shank, modelled
-    # nut tray: a plate; nuts lie in a row along x, top face up
-    nut_tray_centre_xy: tuple[float, float] = (0.38, -0.30)
+    # nut tray: a plate; nuts lie on a grid, top face up
+    nut_tray_centre_xy: tuple[float, float] = (0.45, -0.245)
     nut_tray_height: float = 0.01  # m
-    nut_tray_slots: int = 6
-    nut_tray_pitch: float = 0.03  # m, slot to slot (16 mm nuts, 14 mm between them)
+    nut_tray_grid: tuple[int, int] = (8, 2)  # columns, rows
+    nut_tray_pitch: float = 0.03  # m, slot to slot (16 x 15 mm nuts, 14 mm between them)
     # offsets of the parts in storage and of the base part in the fixture (simulation only): issue 37 goals
     offset_max: float = 5e-3  # m, uniform in x and y
     yaw_max: float = float(np.deg2rad(1.0))  # rad, uniform about z
@@ -131,9 +131,12 @@ def _down_rotation(n: np.ndarray) -> np.ndarray:
     return np.round(R, 12)
 
 
+SMALL_PART = 0.1  # m: a part whose footprint is shorter than this stands across the storage rows
+
+
 def _flat_rotation(part: StoredPart) -> np.ndarray:
     """The storage rotation of a part: approach down (or its largest bounding-box face down), its longest
-    horizontal extent along x of B."""
+    horizontal extent along x of B (along the storage rows), or along y for a small part (across them)."""
     c = part.corners()
     if part.n is not None:
         R = _down_rotation(part.n)
@@ -142,7 +145,8 @@ def _flat_rotation(part: StoredPart) -> np.ndarray:
         R = _down_rotation(np.eye(3)[int(np.argmin(ext))])
     w = c @ R.T
     ext = w.max(axis=0) - w.min(axis=0)
-    if ext[1] > ext[0] + 1e-9:
+    long = max(ext[0], ext[1]) > SMALL_PART
+    if (ext[1] > ext[0] + 1e-9) == long:  # long parts along the rows, small ones across them
         R = _rot_z(np.pi / 2) @ R
     return np.round(R, 12)
 
@@ -172,16 +176,20 @@ def _rest_on(R: np.ndarray, part: StoredPart, xy, z_surface: float) -> np.ndarra
     return _pose(R, [xy[0] - centre[0], xy[1] - centre[1], z_surface - lo[2]])
 
 
+def _grid_xy(centre, grid, pitch, i: int) -> np.ndarray:
+    cols, rows = grid
+    col, row = i % cols, i // cols
+    return np.array([centre[0] + (col - 0.5 * (cols - 1)) * pitch, centre[1] + (row - 0.5 * (rows - 1)) * pitch])
+
+
 def nut_slot_xy(layout: CellLayout, i: int) -> np.ndarray:
-    """(x, y) of the nut tray's slot i."""
-    x0 = layout.nut_tray_centre_xy[0] - 0.5 * (layout.nut_tray_slots - 1) * layout.nut_tray_pitch
-    return np.array([x0 + i * layout.nut_tray_pitch, layout.nut_tray_centre_xy[1]])
+    """(x, y) of the nut tray's slot i (row by row)."""
+    return _grid_xy(layout.nut_tray_centre_xy, layout.nut_tray_grid, layout.nut_tray_pitch, i)
 
 
 def screw_hole_xy(layout: CellLayout, i: int) -> np.ndarray:
-    """(x, y) of the screw holder's hole i."""
-    x0 = layout.screw_holder_centre_xy[0] - 0.5 * (layout.screw_holder_holes - 1) * layout.screw_holder_pitch
-    return np.array([x0 + i * layout.screw_holder_pitch, layout.screw_holder_centre_xy[1]])
+    """(x, y) of the screw holder's hole i (row by row)."""
+    return _grid_xy(layout.screw_holder_centre_xy, layout.screw_holder_grid, layout.screw_holder_pitch, i)
 
 
 def storage_poses(layout: CellLayout, parts) -> dict[str, np.ndarray]:
@@ -194,10 +202,10 @@ def storage_poses(layout: CellLayout, parts) -> dict[str, np.ndarray]:
     nuts = [p for p in parts if p.type == "slot_nut"]
     screws = [p for p in parts if p.type == "screw"]
     rest = [p for p in parts if p.type not in ("slot_nut", "screw")]
-    if len(nuts) > layout.nut_tray_slots:
-        raise ConfigError("layout.nut_tray_slots", layout.nut_tray_slots, f"{len(nuts)} slot nuts to store")
-    if len(screws) > layout.screw_holder_holes:
-        raise ConfigError("layout.screw_holder_holes", layout.screw_holder_holes, f"{len(screws)} screws to store")
+    if len(nuts) > int(np.prod(layout.nut_tray_grid)):
+        raise ConfigError("layout.nut_tray_grid", layout.nut_tray_grid, f"{len(nuts)} slot nuts to store")
+    if len(screws) > int(np.prod(layout.screw_holder_grid)):
+        raise ConfigError("layout.screw_holder_grid", layout.screw_holder_grid, f"{len(screws)} screws to store")
     tray_top = layout.table_top_z + layout.nut_tray_height
     for i, p in enumerate(nuts):  # top face (nut z = 0) up: the nut's +z points down
         out[p.name] = _rest_on(FLIP_X, p, nut_slot_xy(layout, i), tray_top)
@@ -215,17 +223,27 @@ def storage_poses(layout: CellLayout, parts) -> dict[str, np.ndarray]:
         w = p.corners() @ R.T
         placed.append((p, R, w.max(axis=0)[:2] - w.min(axis=0)[:2]))
     placed.sort(key=lambda t: -t[2][0])
-    x, y, row_depth = lo[0], lo[1], 0.0
+    rows: list[list[float]] = []  # shelves: [y0, depth, x cursor], first fit, longest parts first
     for p, R, (ex, ey) in placed:
-        if x + ex > hi[0] + 1e-9 and x > lo[0]:
-            x, y, row_depth = lo[0], y + row_depth + g, 0.0
-        if x + ex > hi[0] + 1e-9 or y + ey > hi[1] + 1e-9:
-            raise ConfigError("layout.storage", (layout.storage_lo_xy, layout.storage_hi_xy),
-                              f"too small for {p.name} ({ex * 1e3:.0f} x {ey * 1e3:.0f} mm) with the other parts")
-        centre = np.array([x + ex / 2, y + ey / 2])
+        row = None
+        for k, (y0, depth, x) in enumerate(rows):
+            last = k == len(rows) - 1
+            within = np.hypot(x + ex / 2, y0 + ey / 2) <= layout.reach_max
+            if within and x + ex <= hi[0] + 1e-9 and (ey <= depth + 1e-9 or (last and y0 + ey <= hi[1] + 1e-9)):
+                row = rows[k]
+                break
+        if row is None:
+            y0 = lo[1] if not rows else rows[-1][0] + rows[-1][1] + g
+            if lo[0] + ex > hi[0] + 1e-9 or y0 + ey > hi[1] + 1e-9:
+                raise ConfigError("layout.storage", (layout.storage_lo_xy, layout.storage_hi_xy),
+                                  f"too small for {p.name} ({ex * 1e3:.0f} x {ey * 1e3:.0f} mm) with the other "
+                                  "parts")
+            row = [y0, 0.0, lo[0]]
+            rows.append(row)
+        centre = np.array([row[2] + ex / 2, row[0] + ey / 2])
         out[p.name] = _rest_on(R, p, centre, layout.table_top_z)
-        x += ex + g
-        row_depth = max(row_depth, ey)
+        row[2] += ex + g
+        row[1] = max(row[1], ey)
     for name, H in out.items():
         r = float(np.hypot(*H[:2, 3]))
         if not layout.reach_min - 1e-9 <= r <= layout.reach_max + 1e-9:
