@@ -120,3 +120,15 @@ def test_every_shipped_kit_product_finds_its_places(name):
     poses = storage_poses(layout, [p for p in parts if p.name != base])
     assert len(poses) == len(parts) - 1
     fixture_pose(layout, next(p for p in parts if p.name == base))
+
+
+def test_a_part_that_would_tip_is_a_config_error():
+    from flexasm.world.cell import StoredPart
+
+    box = np.array([[[0.0, 0.0, 0.0], [0.02, 0.02, 0.005]]])
+    tipping = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.019, 0.0, 0.0]))
+    with pytest.raises(ConfigError, match="not rest stably"):
+        storage_poses(CellLayout(), [tipping])
+    resting = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.01, 0.0, 0.0]))
+    H = storage_poses(CellLayout(), [resting])["X"]
+    assert np.allclose(H[:3, :3] @ resting.n, [0, 0, -1])

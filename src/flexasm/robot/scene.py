@@ -14,10 +14,10 @@ the convention of `flexasm.planning.grasps` (pad centre c, closing axis a, appro
 own coupling frame: coupled, it coincides with K. Its magnetic tip site `<tool>/tip` has z = z_A (the screw
 axis from head to tip, the nut's z into the profile) and x = x_A.
 
-Collision bits (contype / conaffinity): environment (table, fixture, holder, tray, rack) ENV / ARM | GRIPPER
-| TOOL | PART, arm links ARM / 0, gripper housing and fingers GRIPPER / 0, tools TOOL / 0, parts PART / ARM |
-GRIPPER | TOOL | PART. So the fingers collide with parts, parts with each other and with the table; the
-gripper, the tools and the arm never with each other.
+Collision bits (contype / conaffinity): environment (table, fixture, holder, tray, rack) ENV / ARM |
+GRIPPER | TOOL | PART | HULL_ON_ENV, arm links ARM / 0, gripper housing and fingers GRIPPER / 0, tools
+TOOL / 0, parts PART / ARM | GRIPPER | TOOL | PART. So the fingers collide with parts, parts with each other
+and with the table; the gripper, the tools and the arm never with each other.
 
 Kit parts are unions of boxes: box geoms, exact primitives that keep the clearances. A mesh object becomes
 one convex-hull mesh geom here (the simulator may replace it by its own mesh handling).
@@ -36,6 +36,9 @@ from flexasm.world.cell import CellLayout, tool_rest_poses
 
 ARM_PREFIX = "arm/"
 ENV, ARM, GRIPPER, TOOL, PART = 1, 2, 4, 8, 16
+# The simulator's mesh parts: a convex hull that meets only the environment (exact on a flat table) and the
+# mesh's own collision geometry for everything else (flexasm.sim.build_cell).
+HULL_ON_ENV, MESH_PART = 32, 64
 
 # Schunk / Weiss Robotics WSG 50 data sheet: stroke 110 mm (55 mm per finger), grip force 5-80 N, finger
 # speed up to 420 mm/s, weight 1.2 kg; housing outline about 146 x 51 x 72.5 mm (modelled as one box).
@@ -124,7 +127,8 @@ def _set_inertial(body, com, inertia, mass) -> None:
 
 def _env_box(parent, name, centre, half, rgba=(0.6, 0.6, 0.62, 1.0)):
     return parent.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(centre), size=list(half),
-                           contype=ENV, conaffinity=ARM | GRIPPER | TOOL | PART, friction=list(FRICTION),
+                           contype=ENV, conaffinity=ARM | GRIPPER | TOOL | PART | HULL_ON_ENV,
+                           friction=list(FRICTION),
                            solref=list(SOLREF), solimp=list(SOLIMP), rgba=list(rgba))
 
 

@@ -21,9 +21,11 @@ from flexasm.geometry import se3
 from flexasm.planning import kit
 from flexasm.planning.spec import Product
 from flexasm.robot.kinematics import BUNDLED_ARMS
-from flexasm.robot.scene import SceneObject, build_scene
+from flexasm.geometry.parts import CollisionSettings, Part, collision_geoms
+from flexasm.robot.scene import ARM, GRIPPER, HULL_ON_ENV, MESH_PART, PART, TOOL, SceneObject, build_scene
 from flexasm.sim.build_robot import WELD_SOLIMP, WELD_SOLREF, BuildRobot, Welds, pose_of, wake
 from flexasm.sim.controller import ControllerConfig
+from flexasm.sim.part_geoms import SDF_INITPOINTS, add_part_geoms, contact_for
 from flexasm.sim.workcell import SensorConfig
 from flexasm.world.cell import (TOOL_NAMES, CellLayout, StoredPart, apply_offset, fixture_pose, storage_poses,
                                 tool_rest_poses)
@@ -64,9 +66,26 @@ def stored_parts(product: Product, approaches: dict[str, np.ndarray]) -> list[St
             lo, hi = p.geom.mesh.bounds
             boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]], float)
         n = approaches.get(p.name)
+        hull = None if p.geom.boxes is not None else np.asarray(p.geom.mesh.convex_hull.vertices, float)
         out.append(StoredPart(p.name, p.type, boxes, None if n is None else np.asarray(n, float),
-                              np.asarray(p.geom.centre_of_mass, float), p.H_WP))
+                              np.asarray(p.geom.centre_of_mass, float), p.H_WP, hull))
     return out
+
+
+def _mesh_collision(spec: mujoco.MjSpec, placed, settings: CollisionSettings) -> None:
+    """A mesh part's collision geometry: against the arm, the gripper, the tools and the other parts
+    flexasm.sim's geometry of its mesh (`collision_geoms`: the hull where the mesh is convex, MuJoCo's
+    signed distance field otherwise); against the table and the fixtures the scene's convex hull, exact on
+    a flat face (a signed distance field on a box finds few contacts and rocks)."""
+    hull = spec.geom(f"{placed.name}/hull")
+    hull.contype, hull.conaffinity = HULL_ON_ENV, 0
+    geoms, note = collision_geoms(placed.geom.mesh, settings)
+    part = Part(placed.name, "peg", placed.geom.mesh, {}, geoms, note, density=placed.geom.density)
+    c = contact_for(part)
+    add_part_geoms(spec, spec.body(placed.name), part, prefix="", contype=MESH_PART,
+                   conaffinity=ARM | GRIPPER | TOOL | PART | MESH_PART,
+                   friction=c.friction, solref=c.solref, solimp=c.solimp, condim=c.condim, margin=c.margin,
+                   massive=False, sdf_as_mesh=False)
 
 
 class BuildCell:
@@ -75,7 +94,7 @@ class BuildCell:
     def __init__(self, product: Product, layout: CellLayout, rng: np.random.Generator,
                  offset_max: float | None = None, *, approaches: dict[str, np.ndarray] | None = None,
                  sensor: SensorConfig = SensorConfig(), controller: ControllerConfig = ControllerConfig(),
-                 sleep: bool = True):
+                 sleep: bool = True, mesh_collision: CollisionSettings = CollisionSettings()):
         self.product, self.layout = product, layout
         offset = layout.offset_max if offset_max is None else float(offset_max)
         if not offset >= 0:
@@ -109,6 +128,10 @@ class BuildCell:
             objects.append(SceneObject(p.name, true[p.name], placed.geom.mass,
                                        boxes=None if mesh is not None else p.boxes, mesh=mesh, com=p.com))
         spec = build_scene(layout, objects, free=True)
+        for placed in product.parts:  # mesh parts: the simulator's collision geometry of the mesh
+            if placed.geom.boxes is None:
+                _mesh_collision(spec, placed, mesh_collision)
+        spec.option.sdf_initpoints = SDF_INITPOINTS
         if sleep:  # MuJoCo's sleeping islands: parts at rest in storage cost nothing until touched
             spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
         self._add_welds(spec, parts)

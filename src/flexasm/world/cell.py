@@ -31,7 +31,8 @@ TOOL_NAMES = ("nut_tool", "screwdriver")
 class StoredPart:
     """A part as the layout sees it: name, type, its boxes `(k, 2, 3)` (centre, half-size, part frame), the
     planned grasp's approach `n` (3,) in the part frame or None, its centre of mass (part frame; None: the
-    boxes' centre) and, for the base part, its goal pose `H_WP` (4, 4) in the product frame."""
+    boxes' centre), for the base part its goal pose `H_WP` (4, 4) in the product frame, and for a mesh part
+    the vertices of its convex hull `hull` (V, 3) (its boxes then only bound it)."""
 
     name: str
     type: str
@@ -39,9 +40,12 @@ class StoredPart:
     n: np.ndarray | None = None
     com: np.ndarray | None = None
     H_WP: np.ndarray | None = None
+    hull: np.ndarray | None = None
 
     def corners(self) -> np.ndarray:
-        """(8 k, 3) corners of the boxes in the part frame."""
+        """(8 k, 3) corners of the boxes in the part frame, or the hull's vertices (V, 3) of a mesh part."""
+        if self.hull is not None:
+            return np.asarray(self.hull, float).reshape(-1, 3)
         b = np.asarray(self.boxes, float).reshape(-1, 2, 3)
         s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, 8).T
         return (b[:, None, 0, :] + s[None] * b[:, None, 1, :]).reshape(-1, 3)
@@ -151,21 +155,54 @@ def _flat_rotation(part: StoredPart) -> np.ndarray:
     return np.round(R, 12)
 
 
+SUPPORT_BAND = 0.1e-3  # m: points this close to a part's lowest carry it
+STABLE_MARGIN = 1.0e-3  # m: the centre of mass this far inside the support polygon (flexasm's choice)
+
+
 def _check_stable(part: StoredPart, R: np.ndarray) -> None:
-    """The centre of mass above the footprint of the boxes that touch the table (ConfigError otherwise)."""
+    """The centre of mass at least STABLE_MARGIN inside the support polygon: the convex hull, on the table
+    plane, of the points of the part within SUPPORT_BAND of its lowest (box corners, or a mesh part's hull
+    vertices). ConfigError otherwise."""
     b = np.asarray(part.boxes, float).reshape(-1, 2, 3)
     com = b[:, 0].mean(axis=0) if part.com is None else np.asarray(part.com, float)
-    s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, 8).T
-    corners = (b[:, None, 0, :] + s[None] * b[:, None, 1, :]) @ R.T  # (k, 8, 3)
-    z0 = corners[..., 2].min()
-    touching = corners[..., 2].min(axis=1) < z0 + 0.5e-3
-    foot = corners[touching].reshape(-1, 3)
-    g = R @ com
-    lo, hi = foot[:, :2].min(axis=0), foot[:, :2].max(axis=0)
-    if np.any(g[:2] < lo - 1e-9) or np.any(g[:2] > hi + 1e-9):
+    if part.hull is None:  # the bottom faces of the boxes that touch the table
+        s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, 8).T
+        corners = (b[:, None, 0, :] + s[None] * b[:, None, 1, :]) @ R.T  # (k, 8, 3)
+        touching = corners[..., 2].min(axis=1) < corners[..., 2].min() + 0.5e-3
+        pts = corners[touching].reshape(-1, 3)
+    else:
+        pts = part.corners() @ R.T
+    foot = pts[pts[:, 2] < pts[:, 2].min() + SUPPORT_BAND, :2]
+    g = (R @ com)[:2]
+    if not _inside_hull(g, foot, STABLE_MARGIN):
         raise ConfigError(f"storage {part.name}", np.round(part.n, 3) if part.n is not None else None,
                           "with its approach down the part would not rest stably (centre of mass outside its "
-                          "footprint on the table)")
+                          "support on the table)")
+
+
+def _inside_hull(g: np.ndarray, pts: np.ndarray, margin: float) -> bool:
+    """Whether the point g (2,) lies at least `margin` inside the convex hull of pts (m, 2) (monotone
+    chain; degenerate hulls: never)."""
+    P = np.unique(np.round(pts, 12), axis=0)
+    if len(P) < 3:
+        return False
+    P = P[np.lexsort((P[:, 1], P[:, 0]))]
+
+    def half(points):
+        out: list[np.ndarray] = []
+        for q in points:
+            while len(out) >= 2 and np.cross(out[-1] - out[-2], q - out[-2]) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lower, upper = half(P), half(P[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])
+    if len(hull) < 3:
+        return False
+    edges = np.roll(hull, -1, axis=0) - hull
+    inward = np.cross(edges, g - hull) / np.linalg.norm(edges, axis=1)  # distances to the edges, inside > 0
+    return bool(np.all(inward >= margin))
 
 
 def _rest_on(R: np.ndarray, part: StoredPart, xy, z_surface: float) -> np.ndarray:
