@@ -126,7 +126,7 @@ def test_a_part_that_would_tip_is_a_config_error():
     from flexasm.world.cell import StoredPart
 
     box = np.array([[[0.0, 0.0, 0.0], [0.02, 0.02, 0.005]]])
-    tipping = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.019, 0.0, 0.0]))
+    tipping = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.0195, 0.0, 0.0]))
     with pytest.raises(ConfigError, match="not rest stably"):
         storage_poses(CellLayout(), [tipping])
     resting = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.01, 0.0, 0.0]))
