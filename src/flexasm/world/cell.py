@@ -180,6 +180,11 @@ def _check_stable(part: StoredPart, R: np.ndarray) -> None:
                           "support on the table)")
 
 
+def _cross2(a: np.ndarray, b: np.ndarray):
+    """z of the cross product of 2-vectors (..., 2)."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
 def _inside_hull(g: np.ndarray, pts: np.ndarray, margin: float) -> bool:
     """Whether the point g (2,) lies at least `margin` inside the convex hull of pts (m, 2) (monotone
     chain; degenerate hulls: never)."""
@@ -191,7 +196,7 @@ def _inside_hull(g: np.ndarray, pts: np.ndarray, margin: float) -> bool:
     def half(points):
         out: list[np.ndarray] = []
         for q in points:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], q - out[-2]) <= 0:
+            while len(out) >= 2 and _cross2(out[-1] - out[-2], q - out[-2]) <= 0:
                 out.pop()
             out.append(q)
         return out
@@ -201,7 +206,7 @@ def _inside_hull(g: np.ndarray, pts: np.ndarray, margin: float) -> bool:
     if len(hull) < 3:
         return False
     edges = np.roll(hull, -1, axis=0) - hull
-    inward = np.cross(edges, g - hull) / np.linalg.norm(edges, axis=1)  # distances to the edges, inside > 0
+    inward = _cross2(edges, g - hull) / np.linalg.norm(edges, axis=1)  # distances to the edges, inside > 0
     return bool(np.all(inward >= margin))
 
 
