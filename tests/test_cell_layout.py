@@ -132,3 +132,24 @@ def test_a_part_that_would_tip_is_a_config_error():
     resting = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.01, 0.0, 0.0]))
     H = storage_poses(CellLayout(), [resting])["X"]
     assert np.allclose(H[:3, :3] @ resting.n, [0, 0, -1])
+
+
+def test_tools_tray_holder_and_fixture_within_reach():
+    from flexasm.world.cell import nut_slot_xy, screw_hole_xy, tool_rest_poses
+
+    lay = CellLayout()
+    xy = [nut_slot_xy(lay, i) for i in range(int(np.prod(lay.nut_tray_grid)))]
+    xy += [screw_hole_xy(lay, i) for i in range(int(np.prod(lay.screw_holder_grid)))]
+    xy += [H[:2, 3] for H in tool_rest_poses(lay).values()] + [np.asarray(lay.fixture_centre_xy)]
+    r = np.hypot(*np.array(xy).T)
+    assert np.all((r >= lay.reach_min) & (r <= lay.reach_max))
+
+
+def test_a_coupled_tool_rides_on_the_gripper_in_the_validation_scene(lshape):
+    product, parts, layout, poses = lshape
+    m = build_scene(layout, _objects(product, parts, poses), free=False, coupled_tool="screwdriver").compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert m.body_parentid[m.body("screwdriver").id] == m.body("gripper").id
+    K, tool = d.site("coupling"), d.body("screwdriver")
+    assert np.allclose(K.xpos, tool.xpos) and np.allclose(K.xmat, tool.xmat)

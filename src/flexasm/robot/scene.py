@@ -32,7 +32,7 @@ import numpy as np
 
 from flexasm.errors import ConfigError
 from flexasm.robot.kinematics import BUNDLED_ARMS, RobotModel, bundled_arm
-from flexasm.world.cell import CellLayout, tool_rest_poses
+from flexasm.world.cell import TOOL_NAMES, CellLayout, tool_rest_poses
 
 ARM_PREFIX = "arm/"
 ENV, ARM, GRIPPER, TOOL, PART = 1, 2, 4, 8, 16
@@ -93,6 +93,12 @@ class SceneObject:
             raise ConfigError(f"object {self.name}", None, "needs boxes or a mesh (one of them)")
         if not self.mass > 0:
             raise ConfigError(f"object {self.name}.mass", self.mass, "must be > 0 kg")
+
+
+def se3_pose(R: np.ndarray, p) -> np.ndarray:
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = R, p
+    return H
 
 
 def quat(R: np.ndarray) -> np.ndarray:
@@ -282,12 +288,14 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject, free: bool) -> None:
     b.add_site(name=f"{obj.name}/origin", size=[0.002] * 3, rgba=[0, 0, 1, 1])
 
 
-def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14") -> mujoco.MjSpec:
+def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14",
+                coupled_tool: str | None = None) -> mujoco.MjSpec:
     """The cell's MjSpec: environment, arm with gripper (`tcp`, `coupling` sites; `arm/` joints), the two
     tools (bodies `nut_tool`, `screwdriver` at their rack poses, tip sites `<tool>/tip`) and `objects`
     (SceneObject, one body each, named after it). free: objects and tools on free joints (the simulator);
-    otherwise static bodies (validation). The arm starts at its bundled home posture (`qpos0` is zero; the
-    caller sets the joints)."""
+    otherwise static bodies (validation). coupled_tool: that tool on the gripper at its coupling instead of
+    in the rack (validation of a step with a tool; the simulator couples by a weld). The arm's joints are at
+    zero (`qpos0`); the caller sets them."""
     if arm not in BUNDLED_ARMS:
         raise ConfigError("arm", arm, f"build_scene takes a bundled arm ({', '.join(BUNDLED_ARMS)})")
     spec = mujoco.MjSpec()
@@ -303,8 +311,13 @@ def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14")
     # the controller's task frame (the simulator moves it: set_tcp); it starts at the gripper's tcp
     flange.add_site(name="task", pos=[0, 0, TCP_Z], size=[0.003] * 3, rgba=[0, 1, 0, 1])
     _add_gripper(spec, flange)
+    if coupled_tool is not None and coupled_tool not in TOOL_NAMES:
+        raise ConfigError("coupled_tool", coupled_tool, f"must be one of {', '.join(TOOL_NAMES)} or None")
     for name, H in tool_rest_poses(layout).items():
-        _add_tool(spec.worldbody, name, H, free)
+        if name == coupled_tool:
+            _add_tool(spec.body("gripper"), name, se3_pose(R_AK, COUPLING_POS), free=False)
+        else:
+            _add_tool(spec.worldbody, name, H, free)
     names = set()
     for obj in objects:
         if obj.name in names or obj.name in ("nut_tool", "screwdriver", "gripper", "table", "fixture"):
