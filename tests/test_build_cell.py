@@ -287,7 +287,7 @@ def test_magnet_takes_a_nut_and_a_slot_holds_it(product):
     _teleport_arm(cell, q)
     r.magnet(True)
     assert r.magnet_latched == "N1a"
-    q_up = _ik(r.robot_pose_of_tcp() @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.03]), H_A_tip, q)
+    q_up = _ik(r.tcp_pose() @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.03]), H_A_tip, q)
     r.command(JointCommand(q=q_up))
     for _ in range(40):
         r.measure()

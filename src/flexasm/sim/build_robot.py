@@ -349,7 +349,7 @@ class BuildRobot:
         self.cart._p_sp = None
         self.joint.reset(self.d.qpos[self.qpos_ids])
 
-    def robot_pose_of_tcp(self) -> np.ndarray:
+    def tcp_pose(self) -> np.ndarray:
         """H_BD of the task frame at the present joints (the arm's own forward kinematics, as a real
         controller reports its tool frame's pose)."""
         d = self.d
