@@ -109,3 +109,47 @@ def test_static_scene_for_validation(lshape):
     # the fingers collide with parts, parts with each other
     assert m.geom_contype[finger] & m.geom_conaffinity[part] == GRIPPER
     assert m.geom_contype[part] & m.geom_conaffinity[part] == PART
+
+
+@pytest.mark.parametrize("name", ["flat-frame", "frame-3d", "s-shape", "t-shape"])
+def test_every_shipped_kit_product_finds_its_places(name):
+    product = load_product(name)
+    parts = stored_parts(product, planned_approaches(product))
+    base = product.parts[product.base].name
+    layout = CellLayout()
+    poses = storage_poses(layout, [p for p in parts if p.name != base])
+    assert len(poses) == len(parts) - 1
+    fixture_pose(layout, next(p for p in parts if p.name == base))
+
+
+def test_a_part_that_would_tip_is_a_config_error():
+    from flexasm.world.cell import StoredPart
+
+    box = np.array([[[0.0, 0.0, 0.0], [0.02, 0.02, 0.005]]])
+    tipping = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.0195, 0.0, 0.0]))
+    with pytest.raises(ConfigError, match="not rest stably"):
+        storage_poses(CellLayout(), [tipping])
+    resting = StoredPart("X", "mesh", box, n=np.array([0.0, 0.0, 1.0]), com=np.array([0.01, 0.0, 0.0]))
+    H = storage_poses(CellLayout(), [resting])["X"]
+    assert np.allclose(H[:3, :3] @ resting.n, [0, 0, -1])
+
+
+def test_tools_tray_holder_and_fixture_within_reach():
+    from flexasm.world.cell import nut_slot_xy, screw_hole_xy, tool_rest_poses
+
+    lay = CellLayout()
+    xy = [nut_slot_xy(lay, i) for i in range(int(np.prod(lay.nut_tray_grid)))]
+    xy += [screw_hole_xy(lay, i) for i in range(int(np.prod(lay.screw_holder_grid)))]
+    xy += [H[:2, 3] for H in tool_rest_poses(lay).values()] + [np.asarray(lay.fixture_centre_xy)]
+    r = np.hypot(*np.array(xy).T)
+    assert np.all((r >= lay.reach_min) & (r <= lay.reach_max))
+
+
+def test_a_coupled_tool_rides_on_the_gripper_in_the_validation_scene(lshape):
+    product, parts, layout, poses = lshape
+    m = build_scene(layout, _objects(product, parts, poses), free=False, coupled_tool="screwdriver").compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert m.body_parentid[m.body("screwdriver").id] == m.body("gripper").id
+    K, tool = d.site("coupling"), d.body("screwdriver")
+    assert np.allclose(K.xpos, tool.xpos) and np.allclose(K.xmat, tool.xmat)

@@ -14,10 +14,10 @@ the convention of `flexasm.planning.grasps` (pad centre c, closing axis a, appro
 own coupling frame: coupled, it coincides with K. Its magnetic tip site `<tool>/tip` has z = z_A (the screw
 axis from head to tip, the nut's z into the profile) and x = x_A.
 
-Collision bits (contype / conaffinity): environment (table, fixture, holder, tray, rack) ENV / ARM | GRIPPER
-| TOOL | PART, arm links ARM / 0, gripper housing and fingers GRIPPER / 0, tools TOOL / 0, parts PART / ARM |
-GRIPPER | TOOL | PART. So the fingers collide with parts, parts with each other and with the table; the
-gripper, the tools and the arm never with each other.
+Collision bits (contype / conaffinity): environment (table, fixture, holder, tray, rack) ENV / ARM |
+GRIPPER | TOOL | PART | HULL_ON_ENV, arm links ARM / 0, gripper housing and fingers GRIPPER / 0, tools
+TOOL / 0, parts PART / ARM | GRIPPER | TOOL | PART. So the fingers collide with parts, parts with each other
+and with the table; the gripper, the tools and the arm never with each other.
 
 Kit parts are unions of boxes: box geoms, exact primitives that keep the clearances. A mesh object becomes
 one convex-hull mesh geom here (the simulator may replace it by its own mesh handling).
@@ -32,10 +32,13 @@ import numpy as np
 
 from flexasm.errors import ConfigError
 from flexasm.robot.kinematics import BUNDLED_ARMS, RobotModel, bundled_arm
-from flexasm.world.cell import CellLayout, nut_slot_xy, screw_hole_xy, tool_rest_poses
+from flexasm.world.cell import TOOL_NAMES, CellLayout, tool_rest_poses
 
 ARM_PREFIX = "arm/"
 ENV, ARM, GRIPPER, TOOL, PART = 1, 2, 4, 8, 16
+# The simulator's mesh parts: a convex hull that meets only the environment (exact on a flat table) and the
+# mesh's own collision geometry for everything else (flexasm.sim.build_cell).
+HULL_ON_ENV, MESH_PART = 32, 64
 
 # Schunk / Weiss Robotics WSG 50 data sheet: stroke 110 mm (55 mm per finger), grip force 5-80 N, finger
 # speed up to 420 mm/s, weight 1.2 kg; housing outline about 146 x 51 x 72.5 mm (modelled as one box).
@@ -92,6 +95,12 @@ class SceneObject:
             raise ConfigError(f"object {self.name}.mass", self.mass, "must be > 0 kg")
 
 
+def se3_pose(R: np.ndarray, p) -> np.ndarray:
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = R, p
+    return H
+
+
 def quat(R: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
@@ -124,7 +133,8 @@ def _set_inertial(body, com, inertia, mass) -> None:
 
 def _env_box(parent, name, centre, half, rgba=(0.6, 0.6, 0.62, 1.0)):
     return parent.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(centre), size=list(half),
-                           contype=ENV, conaffinity=ARM | GRIPPER | TOOL | PART, friction=list(FRICTION),
+                           contype=ENV, conaffinity=ARM | GRIPPER | TOOL | PART | HULL_ON_ENV,
+                           friction=list(FRICTION),
                            solref=list(SOLREF), solimp=list(SOLIMP), rgba=list(rgba))
 
 
@@ -222,30 +232,35 @@ def _add_environment(spec: mujoco.MjSpec, layout: CellLayout) -> None:
     (fx, fy), (fhx, fhy) = layout.fixture_centre_xy, layout.fixture_half_xy
     _env_box(wb, "fixture", (fx, fy, z + layout.fixture_height / 2), (fhx, fhy, layout.fixture_height / 2),
              rgba=(0.35, 0.35, 0.4, 1))
-    # nut tray: a plate under the row of slots
-    n = layout.nut_tray_slots
-    x0, x1 = nut_slot_xy(layout, 0)[0], nut_slot_xy(layout, n - 1)[0]
-    _env_box(wb, "nut_tray", (0.5 * (x0 + x1), layout.nut_tray_centre_xy[1], z + layout.nut_tray_height / 2),
-             (0.5 * (x1 - x0) + 0.02, 0.02, layout.nut_tray_height / 2), rgba=(0.3, 0.5, 0.3, 1))
-    # screw holder: two bars along x and spacers between the square holes
-    k, s, pitch = layout.screw_holder_holes, layout.screw_hole_side / 2, layout.screw_holder_pitch
-    cy, hh = layout.screw_holder_centre_xy[1], layout.screw_holder_height / 2
-    xs = [screw_hole_xy(layout, i)[0] for i in range(k)]
-    bar = 0.01  # m, half-width of each side bar
+    # nut tray: a plate under the grid of slots
+    (cols, rows), pitch = layout.nut_tray_grid, layout.nut_tray_pitch
+    _env_box(wb, "nut_tray", (*layout.nut_tray_centre_xy, z + layout.nut_tray_height / 2),
+             (0.5 * (cols - 1) * pitch + 0.015, 0.5 * (rows - 1) * pitch + 0.015, layout.nut_tray_height / 2),
+             rgba=(0.3, 0.5, 0.3, 1))
+    # screw holder: bars along x between and beside the rows of square holes, spacers between the holes
+    (cols, rows), pitch = layout.screw_holder_grid, layout.screw_holder_pitch
+    s, hh = layout.screw_hole_side / 2, layout.screw_holder_height / 2
+    cx, cy = layout.screw_holder_centre_xy
+    xs = [cx + (i - 0.5 * (cols - 1)) * pitch for i in range(cols)]
+    ys = [cy + (j - 0.5 * (rows - 1)) * pitch for j in range(rows)]
     x_lo, x_hi = xs[0] - pitch / 2, xs[-1] + pitch / 2
-    for j, sign in enumerate((1.0, -1.0)):
-        _env_box(wb, f"screw_holder/bar{j}", (0.5 * (x_lo + x_hi), cy + sign * (s + bar), z + hh),
-                 (0.5 * (x_hi - x_lo), bar, hh), rgba=(0.5, 0.4, 0.3, 1))
-    edges = [x_lo] + [x for xi in xs for x in (xi - s, xi + s)] + [x_hi]
-    for j in range(0, len(edges), 2):
-        a, b = edges[j], edges[j + 1]
-        _env_box(wb, f"screw_holder/spacer{j // 2}", (0.5 * (a + b), cy, z + hh), (0.5 * (b - a), s, hh),
-                 rgba=(0.5, 0.4, 0.3, 1))
+    y_edges = [ys[0] - pitch / 2] + [y for yj in ys for y in (yj - s, yj + s)] + [ys[-1] + pitch / 2]
+    for j in range(0, len(y_edges), 2):
+        a, b = y_edges[j], y_edges[j + 1]
+        _env_box(wb, f"screw_holder/bar{j // 2}", (0.5 * (x_lo + x_hi), 0.5 * (a + b), z + hh),
+                 (0.5 * (x_hi - x_lo), 0.5 * (b - a), hh), rgba=(0.5, 0.4, 0.3, 1))
+    x_edges = [x_lo] + [x for xi in xs for x in (xi - s, xi + s)] + [x_hi]
+    for r, yr in enumerate(ys):
+        for j in range(0, len(x_edges), 2):
+            a, b = x_edges[j], x_edges[j + 1]
+            _env_box(wb, f"screw_holder/spacer{r}_{j // 2}", (0.5 * (a + b), yr, z + hh), (0.5 * (b - a), s, hh),
+                     rgba=(0.5, 0.4, 0.3, 1))
     # tool rack: a post behind each tool (beyond its far side along z_K), up to the coupling height
     for name, H in tool_rest_poses(layout).items():
         p = H[:3, :3] @ np.array([0.0, 0.0, TOOL_SHAFT_Z + TOOL_SHAFT_HALF + 0.008]) + H[:3, 3]
         height = H[2, 3] - z
-        _env_box(wb, f"rack/{name}", (p[0], p[1], z + height / 2), (0.03, 0.005, height / 2),
+        half = np.abs(H[:3, :3]) @ np.array([0.03, 0.0, 0.005])  # wide along x_K, thin along z_K
+        _env_box(wb, f"rack/{name}", (p[0], p[1], z + height / 2), (half[0], half[1], height / 2),
                  rgba=(0.4, 0.4, 0.45, 1))
 
 
@@ -273,12 +288,14 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject, free: bool) -> None:
     b.add_site(name=f"{obj.name}/origin", size=[0.002] * 3, rgba=[0, 0, 1, 1])
 
 
-def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14") -> mujoco.MjSpec:
+def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14",
+                coupled_tool: str | None = None) -> mujoco.MjSpec:
     """The cell's MjSpec: environment, arm with gripper (`tcp`, `coupling` sites; `arm/` joints), the two
     tools (bodies `nut_tool`, `screwdriver` at their rack poses, tip sites `<tool>/tip`) and `objects`
     (SceneObject, one body each, named after it). free: objects and tools on free joints (the simulator);
-    otherwise static bodies (validation). The arm starts at its bundled home posture (`qpos0` is zero; the
-    caller sets the joints)."""
+    otherwise static bodies (validation). coupled_tool: that tool on the gripper at its coupling instead of
+    in the rack (validation of a step with a tool; the simulator couples by a weld). The arm's joints are at
+    zero (`qpos0`); the caller sets them."""
     if arm not in BUNDLED_ARMS:
         raise ConfigError("arm", arm, f"build_scene takes a bundled arm ({', '.join(BUNDLED_ARMS)})")
     spec = mujoco.MjSpec()
@@ -294,8 +311,13 @@ def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14")
     # the controller's task frame (the simulator moves it: set_tcp); it starts at the gripper's tcp
     flange.add_site(name="task", pos=[0, 0, TCP_Z], size=[0.003] * 3, rgba=[0, 1, 0, 1])
     _add_gripper(spec, flange)
+    if coupled_tool is not None and coupled_tool not in TOOL_NAMES:
+        raise ConfigError("coupled_tool", coupled_tool, f"must be one of {', '.join(TOOL_NAMES)} or None")
     for name, H in tool_rest_poses(layout).items():
-        _add_tool(spec.worldbody, name, H, free)
+        if name == coupled_tool:
+            _add_tool(spec.body("gripper"), name, se3_pose(R_AK, COUPLING_POS), free=False)
+        else:
+            _add_tool(spec.worldbody, name, H, free)
     names = set()
     for obj in objects:
         if obj.name in names or obj.name in ("nut_tool", "screwdriver", "gripper", "table", "fixture"):
