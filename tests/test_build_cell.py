@@ -287,8 +287,8 @@ def test_magnet_takes_a_nut_and_a_slot_holds_it(product):
     _teleport_arm(cell, q)
     r.magnet(True)
     assert r.magnet_latched == "N1a"
-    q_up = _ik(r.tcp_pose() @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.03]), H_A_tip, q)
-    r.command(JointCommand(q=q_up))
+    r.command(ImpedanceCommand(r.tcp_pose() @ se3.make_pose(np.eye(3), [0.0, 0.0, -0.03]),
+                               oscillation=NO_OSCILLATION, max_linear_velocity=0.05))  # the tip 3 cm up
     for _ in range(40):
         r.measure()
     assert cell.true_pose("N1a")[2, 3] - H_nut[2, 3] == pytest.approx(0.03, abs=2e-3)

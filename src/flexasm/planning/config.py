@@ -44,6 +44,10 @@ class GripperSettings(_Model):
     min_grip_mm: float = Field(3.0, ge=0)  # narrower parts than this cannot be held
     profile_grasp_step_mm: float = Field(20.0, gt=0)  # samples along a profile's axis
     clearance_mm: float = Field(1.0, ge=0)  # fingers keep this from the parts they do not hold
+    # the housing behind the fingers (WSG 50 data sheet: 146 x 51 x 72.5 mm), its face where the fingers start
+    palm_width_mm: float = Field(146.0, ge=0)  # along the closing axis
+    palm_thickness_mm: float = Field(51.0, ge=0)  # across it
+    palm_depth_mm: float = Field(72.5, ge=0)  # along the approach
 
 
 class EvaluationSettings(_Model):

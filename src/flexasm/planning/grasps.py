@@ -4,7 +4,7 @@ A grasp holds one part: the pads' centre `c` (product frame), the closing axis `
 move along +-a), the approach `n` (from the palm towards the part) and the opening `w` (the part's
 width along a). Each finger is a box of the gripper's finger size, `depth` along a, `width` along
 n x a, reaching from the pad centre `length - width / 2` back towards the palm and `width / 2`
-beyond it (the tip); the palm is not modelled.
+beyond it (the tip); behind the fingers the palm, the housing (`palm_*`), a box as wide as the gripper.
 
 The grasp database of a part (`part_grasps`, in the part frame, cached per geometry):
 
@@ -144,8 +144,11 @@ def tool_boxes(part: PlacedPart) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lo), np.array(hi)
 
 
+BOXES_PER_GRASP = 3  # two fingers and the palm
+
+
 def finger_boxes(gr: Grasp, g: GripperSettings) -> np.ndarray:
-    """(2, 8, 3) corners of the two finger boxes."""
+    """(3, 8, 3) corners of the two finger boxes and of the palm (the housing the fingers stand on)."""
     depth, width, length = g.finger_depth_mm * 1e-3, g.finger_width_mm * 1e-3, g.finger_length_mm * 1e-3
     b = np.cross(gr.n, gr.a)
     s = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, 8).T
@@ -156,6 +159,9 @@ def finger_boxes(gr: Grasp, g: GripperSettings) -> np.ndarray:
         centre = gr.c + side * gr.a * (gr.width / 2 + g.clearance_mm * 1e-3 + depth / 2) \
             - gr.n * (length / 2 - width / 2)
         out.append(centre + (s * half) @ axes.T)
+    palm = np.array([g.palm_width_mm, g.palm_thickness_mm, g.palm_depth_mm]) * 1e-3 / 2
+    centre = gr.c - gr.n * (length - width / 2 + palm[2])
+    out.append(centre + (s * palm) @ axes.T)
     return np.array(out)
 
 
@@ -196,7 +202,7 @@ class GraspTable:
         self.flo, self.fhi = [], []
         for gs in self.grasps:
             f = np.array([finger_boxes(gr, g) for gr in gs]).reshape(-1, 8, 3) if gs else np.zeros((0, 8, 3))
-            self.flo.append(f.min(axis=1))  # (2 G, 3), the fingers of grasp k at rows 2k, 2k + 1
+            self.flo.append(f.min(axis=1))  # (3 G, 3), the fingers and palm of grasp k at rows 3k .. 3k + 2
             self.fhi.append(f.max(axis=1))
         self.blo = np.concatenate([b[0] for b in piece_boxes])
         self.bhi = np.concatenate([b[1] for b in piece_boxes])
@@ -207,9 +213,9 @@ class GraspTable:
         self._swept: dict = {}
 
     def _per_part(self, hits: np.ndarray, i: int) -> np.ndarray:
-        """(2 G, Q) box hits -> (G, n) part hits, the held part i excluded."""
+        """(3 G, Q) box hits -> (G, n) part hits, the held part i excluded."""
         per = np.logical_or.reduceat(hits, self.starts, axis=1) if hits.shape[0] else np.zeros((0, self.n), bool)
-        per = per.reshape(-1, 2, self.n).any(axis=1)
+        per = per.reshape(-1, BOXES_PER_GRASP, self.n).any(axis=1)
         per[:, i] = False
         return per
 

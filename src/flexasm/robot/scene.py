@@ -190,10 +190,17 @@ def _add_gripper(spec: mujoco.MjSpec, flange) -> None:
         a.forcelimited, a.forcerange = True, [-WSG_MAX_FORCE, WSG_MAX_FORCE]
 
 
+# The tip frame's turn about z_A: the nut tool's blade (x_tip along the slot) lies along y_A, so that the housing's
+# short side (51 mm) faces along the slot and, with the tool beside the housing, the housing stays 18 mm behind
+# the blade: the nut slides up to a profile standing across its slot's end (a bracket's corner, 20 mm away).
+TIP_TURN = {"nut_tool": np.pi / 2, "screwdriver": 0.0}  # rad
+
+
 def tool_tip_pose_K(tool: str) -> np.ndarray:
-    """H_K_tip: the tool's magnetic tip in its coupling frame (z_tip = z_A, x_tip = x_K)."""
+    """H_K_tip: the tool's magnetic tip in its coupling frame (z_tip = z_A; x_tip = x_A turned by TIP_TURN)."""
+    c, s = np.cos(TIP_TURN[tool]), np.sin(TIP_TURN[tool])
     H = np.eye(4)
-    H[:3, :3] = R_AK.T  # columns: the tip axes (x_A, y_A, z_A) in K
+    H[:3, :3] = R_AK.T @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the tip axes in K
     H[:3, 3] = (0.0, -(TOOL_TIP_Z_A - COUPLING_POS[2]), TOOL_SHAFT_Z)
     return H
 
@@ -211,8 +218,9 @@ def _add_tool(parent, name: str, H: np.ndarray | None, free: bool) -> None:
              ((0.0, 0.5 * (shaft_top + shaft_bottom), TOOL_SHAFT_Z),
               (TOOL_SHAFT_HALF, 0.5 * (shaft_top - shaft_bottom), TOOL_SHAFT_HALF))]
     end = NUT_BLADE_HALF if name == "nut_tool" else BIT_HALF
-    # the tip frame's (x, y, z) are K's (x, z, -y): the end piece's half-sizes in K
-    geoms.append(((0.0, tip[1, 3] + end[2], TOOL_SHAFT_Z), (end[0], end[2], end[1])))
+    # the end piece's half-sizes, given in the tip frame, in K (the tip's axes are K's up to quarter turns)
+    half_K = np.round(np.abs(tip[:3, :3]) @ np.asarray(end), 9)
+    geoms.append(((0.0, tip[1, 3] + end[2], TOOL_SHAFT_Z), tuple(half_K)))
     boxes = np.array([[c, h] for c, h in geoms], float)
     c, inertia = _box_inertial(boxes, TOOL_MASS[name], None)
     _set_inertial(b, c, inertia, TOOL_MASS[name])

@@ -24,6 +24,7 @@ from flexasm.robot.kinematics import BUNDLED_ARMS
 from flexasm.geometry.parts import CollisionSettings, Part, collision_geoms
 from flexasm.robot.scene import ARM, GRIPPER, HULL_ON_ENV, MESH_PART, PART, TOOL, SceneObject, build_scene
 from flexasm.sim.build_robot import WELD_SOLIMP, WELD_SOLREF, BuildRobot, Welds, pose_of, wake
+from flexasm.skills.cell import stored_parts
 from flexasm.sim.controller import ControllerConfig
 from flexasm.sim.part_geoms import SDF_INITPOINTS, add_part_geoms, contact_for
 from flexasm.sim.workcell import SensorConfig
@@ -56,22 +57,6 @@ def planned_approaches(product: Product) -> dict[str, np.ndarray]:
     return out
 
 
-def stored_parts(product: Product, approaches: dict[str, np.ndarray]) -> list[StoredPart]:
-    """The product's parts as the layout takes them (plain data)."""
-    out = []
-    for p in product.parts:
-        if p.geom.boxes is not None:
-            boxes = np.array([[b.c, b.h] for b in p.geom.boxes], float)
-        else:  # a mesh part: its bounding box
-            lo, hi = p.geom.mesh.bounds
-            boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]], float)
-        n = approaches.get(p.name)
-        hull = None if p.geom.boxes is not None else np.asarray(p.geom.mesh.convex_hull.vertices, float)
-        out.append(StoredPart(p.name, p.type, boxes, None if n is None else np.asarray(n, float),
-                              np.asarray(p.geom.centre_of_mass, float), p.H_WP, hull))
-    return out
-
-
 def _mesh_collision(spec: mujoco.MjSpec, placed, settings: CollisionSettings) -> None:
     """A mesh part's collision geometry: against the arm, the gripper, the tools and the other parts
     flexasm.sim's geometry of its mesh (`collision_geoms`: the hull where the mesh is convex, MuJoCo's
@@ -94,7 +79,11 @@ class BuildCell:
     def __init__(self, product: Product, layout: CellLayout, rng: np.random.Generator,
                  offset_max: float | None = None, *, approaches: dict[str, np.ndarray] | None = None,
                  sensor: SensorConfig = SensorConfig(), controller: ControllerConfig = ControllerConfig(),
-                 sleep: bool = True, mesh_collision: CollisionSettings = CollisionSettings()):
+                 sleep: bool = True, mesh_collision: CollisionSettings = CollisionSettings(),
+                 nominal: dict[str, np.ndarray] | None = None, H_B_product: np.ndarray | None = None):
+        """nominal, H_B_product: where the parts nominally lie and the product frame in the fixture, as the
+        skills' cell model has them (`flexasm.skills.cell.CellModel`: the validated plan's grasps and fixture
+        turn); by default from the layout's rules for the planner's first sequence."""
         self.product, self.layout = product, layout
         offset = layout.offset_max if offset_max is None else float(offset_max)
         if not offset >= 0:
@@ -104,15 +93,21 @@ class BuildCell:
         parts = stored_parts(product, approaches)
         self.base = product.parts[product.base].name
         by_name = {p.name: p for p in parts}
-        self._nominal = storage_poses(layout, [p for p in parts if p.name != self.base])
-        self.H_B_product = fixture_pose(layout, by_name[self.base])
-        self._nominal[self.base] = self.H_B_product @ product.parts[product.base].H_WP
+        if nominal is None:
+            self._nominal = storage_poses(layout, [p for p in parts if p.name != self.base])
+            self.H_B_product = fixture_pose(layout, by_name[self.base])
+            self._nominal[self.base] = self.H_B_product @ product.parts[product.base].H_WP
+        else:
+            self._nominal = {k: np.asarray(v, float) for k, v in nominal.items() if k in by_name}
+            self.H_B_product = np.asarray(H_B_product, float)
         self.tool_rest = tool_rest_poses(layout)
         true = {}
         for p in parts:
             H = self._nominal[p.name]
             if p.type == "screw":  # in the holder's hole: within its clearance
                 r = min(offset, (layout.screw_hole_side - kit.SCREW_SHANK_SIDE) / 2)
+            elif p.type == "slot_nut":  # in the tray's pocket: within its clearance
+                r = min(offset, layout.nut_pocket_clearance)
             else:
                 r = offset
             dx, dy = rng.uniform(-r, r, 2)

@@ -209,13 +209,19 @@ class PickUpGroupFromStorage(SkillSequence):
 
     name = "PickUpGroupFromStorage"
 
-    def __init__(self, step):
-        self.step = step
+    def __init__(self, step, side: str = "moving"):
+        self.step, self.side = step, side
 
     def params(self):
-        return {"step": self.step.step, "part": self.step.moving[0]}
+        return {"step": self.step.step, "part": self.step.moving[0], "side": self.side}
 
     def children(self, ctx, mode):
+        if self.side == "fixed":
+            # the fixed side of a first slot nut: a profile already clamped in the assembly fixture stays there
+            if _in_fixture(ctx, self.step.fixed):
+                return []
+            raise WorldStateError(f"{' '.join(self.step.fixed)}: a profile in storage would need the nut fixture "
+                                  "(Publication 1 Fig. 11), which this cell has not")
         part = self.step.grasp.get("part", self.step.moving[0])
         o = ctx.world.by_part(part)
         if o.type == "slot_nut":
@@ -301,9 +307,35 @@ class PutAngleBracket(PlaceGroupOnAssembly):
     name = "PutAngleBracket"
 
 
-class PickUpAndPlaceGroupInAssemblyFixture(PlaceGroupOnAssembly):
+def _in_fixture(ctx: SkillContext, parts) -> bool:
+    """Some part of the group is held by the assembly fixture."""
+    return any(m.holder == "fixture" for p in parts for m in ctx.world.group_members(ctx.world.by_part(p).id))
+
+
+class _FixedSideInFixture(SkillSequence):
+    """The steps of a first slot nut that bring the profile to the nut fixture and back to the assembly fixture
+    (Publication 1 Fig. 11): nothing to do for a profile clamped in the assembly fixture already; this cell has
+    no nut fixture for one in storage."""
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "fixed": list(self.step.fixed)}
+
+    def children(self, ctx, mode):
+        if _in_fixture(ctx, self.step.fixed):
+            return []
+        raise WorldStateError(f"{' '.join(self.step.fixed)}: needs the nut fixture (Publication 1 Fig. 11), "
+                              "which this cell has not")
+
+
+class PlacePegInHole(_FixedSideInFixture):
+    name = "PlacePegInHole"
+
+
+class PickUpAndPlaceGroupInAssemblyFixture(_FixedSideInFixture):
     name = "PickUpAndPlaceGroupInAssemblyFixture"
-    state = ObjectState.IN_FIXTURE
 
 
 def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
@@ -414,7 +446,7 @@ class _JoinGroups(CellSkill):
 
 
 # ---------------------------------------------------------------------------------------------- tasks
-OBJECT_SKILLS = {c.name: c for c in (PickUpGroupFromStorage, PlaceGroupOnAssembly, PutAngleBracket,
+OBJECT_SKILLS = {c.name: c for c in (PickUpGroupFromStorage, PlaceGroupOnAssembly, PutAngleBracket, PlacePegInHole,
                                      PickUpAndPlaceGroupInAssemblyFixture, PlaceSlotNutIntoProfile,
                                      MoveSlotNutInProfile, PickUpScrew, DriveScrew)}
 
@@ -442,8 +474,12 @@ class TaskSkill(SkillSequence):
 
     def children(self, ctx, mode):
         kids = []
+        picks = self.step.skills.count("PickUpGroupFromStorage")
         for name in self.step.skills:
-            if name == "PickUpTool":
+            if name == "PickUpGroupFromStorage" and picks == 2 and not any(
+                    isinstance(k, PickUpGroupFromStorage) for k in kids):
+                kids.append(PickUpGroupFromStorage(self.step, side="fixed"))  # first slot nut: the profile first
+            elif name == "PickUpTool":
                 kids.append(PickUpTool(self.step.tool))
             elif name == "PutDownTool":
                 kids.append(PutDownTool(self.step.tool))

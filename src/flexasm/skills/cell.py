@@ -40,6 +40,23 @@ def inv(H: np.ndarray) -> np.ndarray:
     return pose(R.T, -R.T @ p)
 
 
+def stored_parts(product: Product, approaches: dict[str, np.ndarray]) -> list[StoredPart]:
+    """The product's parts as the layout takes them (plain data): boxes (a mesh part: its bounding box),
+    the planned grasp's approach n in the part frame, the centre of mass, the goal pose and a mesh's hull."""
+    out = []
+    for p in product.parts:
+        if p.geom.boxes is not None:
+            boxes = np.array([[b.c, b.h] for b in p.geom.boxes], float)
+        else:
+            lo, hi = p.geom.mesh.bounds
+            boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]], float)
+        n = approaches.get(p.name)
+        hull = None if p.geom.boxes is not None else np.asarray(p.geom.mesh.convex_hull.vertices, float)
+        out.append(StoredPart(p.name, p.type, boxes, None if n is None else np.asarray(n, float),
+                              np.asarray(p.geom.centre_of_mass, float), p.H_WP, hull))
+    return out
+
+
 @dataclass(frozen=True)
 class GripperGrasp:
     """A planned finger grasp in the part frame: pad centre c, closing axis a, approach n; opening w (m)."""
@@ -78,7 +95,7 @@ class CellModel:
                 self.grasps[g["part"]] = GripperGrasp(R.T @ (np.array(g["centre_m"]) - p),
                                                       R.T @ np.array(g["closing_axis"]),
                                                       R.T @ np.array(g["approach"]), g["opening_mm"] * 1e-3)
-        stored = [self._stored(p) for p in product.parts]
+        stored = stored_parts(product, {k: g.n for k, g in self.grasps.items()})
         base = product.parts[product.base].name
         c, sy = np.cos(fixture_yaw), np.sin(fixture_yaw)
         centre = np.array([*layout.fixture_centre_xy, 0.0])
@@ -91,16 +108,6 @@ class CellModel:
         self.H_A_tcp = pose(p=(0.0, 0.0, S.TCP_Z))
         self.H_AK = pose(S.R_AK, S.COUPLING_POS)
         self._scenes: dict = {}
-
-    def _stored(self, part) -> StoredPart:
-        geom = part.geom
-        if geom.boxes is not None:
-            boxes = np.array([[b.c, b.h] for b in geom.boxes], float)
-        else:
-            lo, hi = geom.mesh.bounds
-            boxes = np.array([[(lo + hi) / 2, (hi - lo) / 2]])
-        g = self.grasps.get(part.name)
-        return StoredPart(part.name, part.type, boxes, None if g is None else g.n, geom.centre_of_mass, part.H_WP)
 
     def H_A_task(self, tool: str | None) -> np.ndarray:
         """The task frame T in A: the gripper's TCP, or the mounted tool's tip."""
@@ -144,11 +151,8 @@ class CellModel:
                 continue
             objects.append(S.SceneObject(o.id, o.H_WO, max(self.parts[o.part].geom.mass, 1e-3),
                                          **self._shape(o.part)))
-        spec = S.build_scene(self.layout, objects, free=False, arm=self.arm)
+        spec = S.build_scene(self.layout, objects, free=False, arm=self.arm, coupled_tool=tool)
         gripper = spec.body("gripper")
-        if tool is not None:
-            spec.delete(spec.body(tool))
-            S._add_tool(gripper, tool, self.H_AK, free=False)
         for oid, H_AP in in_hand.items():  # a carried part rides on the gripper body (frame A)
             shape = self._shape(world.get(oid).part)
             boxes = shape.get("boxes")

@@ -61,7 +61,9 @@ class CellLayout:
     table_half_xy: tuple[float, float] = (0.45, 0.75)
     table_half_thickness: float = 0.02
     # assembly fixture: a plate on the table; the base part lies on it, clamped
-    fixture_centre_xy: tuple[float, float] = (0.55, 0.0)
+    # 0.7 m out: a tool held horizontally into an upright profile's slot keeps the iiwa's elbow (joint 4,
+    # +-120 deg) within its range; nearer the base the wrist folds past it
+    fixture_centre_xy: tuple[float, float] = (0.7, 0.0)
     fixture_half_xy: tuple[float, float] = (0.16, 0.07)
     fixture_height: float = 0.01  # m, plate thickness
     # storage area (a region of the table, on the arm's left)
@@ -82,6 +84,7 @@ class CellLayout:
     nut_tray_height: float = 0.01  # m
     nut_tray_grid: tuple[int, int] = (8, 2)  # columns, rows
     nut_tray_pitch: float = 0.03  # m, slot to slot (16 x 15 mm nuts, 14 mm between them)
+    nut_pocket_clearance: float = 0.5e-3  # m, a nut lies in a pocket 1 mm longer and wider than itself, modelled
     # offsets of the parts in storage and of the base part in the fixture (simulation only): issue 37 goals
     offset_max: float = 5e-3  # m, uniform in x and y
     yaw_max: float = float(np.deg2rad(1.0))  # rad, uniform about z
