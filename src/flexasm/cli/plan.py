@@ -176,6 +176,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("plan")(plan_cmd)
     bench_app.command("plan")(bench_plan_cmd)
     app.command("validate")(validate_cmd)
+    app.command("build")(build_cmd)
 
 
 def validate_cmd(
@@ -211,4 +212,44 @@ def validate_cmd(
                       f"{row['predicted_s']:.1f}", row["reason"][:120])
         c.print(t)
     if not v.valid:
+        raise typer.Exit(1)
+
+
+def build_cmd(
+    product: str = typer.Argument(..., help="product file (YAML/JSON) or the name of a shipped example"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+    seed: int = typer.Option(0, help="seed of the parts' offsets in storage and fixture, and of the motion planner"),
+    offset_mm: float = typer.Option(5.0, "--offset-mm", min=0.0, max=20.0,
+                                    help="bound of the unknown offsets of the parts in storage and fixture (mm)"),
+    db: Optional[str] = typer.Option(None, "--db", help="database URL of the product store (default: none)"),
+):
+    """Build a product in the simulated build cell: plan, validate in simulate mode, execute every task's skills,
+    judge the result by the ground truth. A plan that does not validate is not executed."""
+    from flexasm.experiments.build import build
+    from flexasm.planning.spec import load_product
+    from flexasm.world.store import ProductStore
+
+    p = load_product(product)
+    store = ProductStore(db) if db else None
+
+    def show(e):
+        kind, path, name, d = e
+        if kind == "end" and path.count("/") <= 1 and not as_json:
+            Console(stderr=True).print(f"  {path}: {d['outcome']} ({d['duration_s']:.1f} s)")
+
+    r = build(p, seed=seed, offset_max=offset_mm * 1e-3, store=store, on_event=show)
+    j = r.to_json()
+    if as_json:
+        print(json.dumps(j))
+    else:
+        c = Console()
+        head = "[bold green]built[/]" if r.success else "[bold red]not built[/]"
+        c.print(f"{p.name}: {head}; {j['tasks_succeeded']}/{j['tasks']} tasks, {j['execution_time_s']:.0f} s robot "
+                f"time, {j['wall_s']:.0f} s wall" + (" [bold red]false success[/]" if r.false_success else ""))
+        for f in j["failures"]:
+            c.print(f"  step {f['step']}: {f['outcome']}: {f['reason'][:300]}")
+        for name, (dp, da) in j["goal_errors"].items():
+            off = "" if j["parts_at_goal"][name] else " (off)"
+            c.print(f"  {name}: {dp:.2f} mm, {da:.2f} deg from its goal{off}")
+    if not r.success:
         raise typer.Exit(1)

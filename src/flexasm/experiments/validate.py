@@ -18,7 +18,7 @@ import numpy as np
 
 from flexasm.planning.planner import plan
 from flexasm.planning.spec import Product
-from flexasm.skills.assembly import TaskSkill
+from flexasm.skills.assembly import LocateByTouch, TaskSkill
 from flexasm.skills.base import SkillMode
 from flexasm.skills.cell import CellModel
 from flexasm.skills.engine import SkillContext
@@ -39,7 +39,7 @@ class Validation:
     reason: str = ""
     wall_s: float = 0.0
     why_excluded: list[str] = field(default_factory=list)  # each exclusion's reason: the failing skill's
-    steps: list = field(default_factory=list)  # the validated plan's steps (planner.Step)
+    steps: list = field(default_factory=list)  # the validated (or last tried) plan's steps (planner.Step)
 
     def to_json(self) -> dict:
         predicted = sum(t["predicted_s"] for t in self.tasks)
@@ -59,6 +59,10 @@ def _try(product: Product, steps, layout: CellLayout, yaw: float, seed: int) -> 
     cell = CellModel(product, steps, layout, fixture_yaw=yaw)
     ctx = SkillContext(world=cell.initial_world(), cell=cell, rng=np.random.default_rng(seed), q=HOME_Q.copy())
     rows = []
+    loc = LocateByTouch(product.parts[product.base].name).run(ctx, SkillMode.SIMULATE)
+    if not loc.succeeded:
+        return [{"step": 0, "task_type": "locate_base", "moving": [], "skills": ["LocateByTouch"],
+                 "outcome": loc.outcome.value, "reason": loc.reason, "predicted_s": 0.0}], 0
     for k, s in enumerate(steps):
         r = TaskSkill(s).run(ctx, SkillMode.SIMULATE)
         rows.append({"step": s.step, "task_type": s.task_type, "moving": list(s.moving), "skills": list(s.skills),
@@ -73,13 +77,15 @@ def validate(product: Product, layout: CellLayout = CellLayout(), *, max_replans
     t0 = time.perf_counter()
     excluded = [(sorted(m), sorted(f)) for m, f in exclude]
     last_rows: list[dict] = []
+    last_steps: list = []
+    last_yaw = None
     why: list[str] = ["given"] * len(excluded)
     for attempt in range(max_replans + 1):
         r = plan(product, exclude=excluded)
         if not r.feasible:
-            return Validation(product.name, False, attempt, None, last_rows, excluded,
+            return Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
                               "no assembly sequence is left without the excluded joinings", time.perf_counter() - t0,
-                              why_excluded=why)
+                              why, last_steps)
         best = None
         for yaw in FIXTURE_TURNS:
             rows, failed = _try(product, r.steps, layout, yaw, seed)
@@ -87,10 +93,11 @@ def validate(product: Product, layout: CellLayout = CellLayout(), *, max_replans
                 return Validation(product.name, True, attempt, yaw, rows, excluded, "", time.perf_counter() - t0,
                                   why, list(r.steps))
             if best is None or failed > best[1]:
-                best = (rows, failed)
-        last_rows, failed = best
+                best = (rows, failed, yaw)
+        last_rows, failed, last_yaw = best
+        last_steps = list(r.steps)
         s = r.steps[failed]
         excluded.append((sorted(s.moving), sorted(s.fixed)))
         why.append(f"{last_rows[failed]['outcome']}: {last_rows[failed]['reason']}")
-    return Validation(product.name, False, max_replans, None, last_rows, excluded,
-                      f"no valid plan within {max_replans} replans", time.perf_counter() - t0, why_excluded=why)
+    return Validation(product.name, False, max_replans, last_yaw, last_rows, excluded,
+                      f"no valid plan within {max_replans} replans", time.perf_counter() - t0, why, last_steps)

@@ -205,12 +205,8 @@ def tool_tip_pose_K(tool: str) -> np.ndarray:
     return H
 
 
-def _add_tool(parent, name: str, H: np.ndarray | None, free: bool) -> None:
-    """A tool body (frame = its coupling frame K) at pose H in its parent."""
-    kw = {} if H is None else dict(pos=H[:3, 3], quat=quat(H[:3, :3]))
-    b = parent.add_body(name=name, **kw)
-    if free:
-        b.add_freejoint(name=f"{name}/free")
+def tool_boxes(name: str) -> np.ndarray:
+    """(k, 2, 3) the tool's boxes (centre, half-size) in its coupling frame K: plate, shaft, blade or bit."""
     ph = TOOL_PLATE_HALF
     tip = tool_tip_pose_K(name)
     shaft_top, shaft_bottom = ph[1], tip[1, 3] + NUT_BLADE_HALF[2] * 2
@@ -221,7 +217,24 @@ def _add_tool(parent, name: str, H: np.ndarray | None, free: bool) -> None:
     # the end piece's half-sizes, given in the tip frame, in K (the tip's axes are K's up to quarter turns)
     half_K = np.round(np.abs(tip[:3, :3]) @ np.asarray(end), 9)
     geoms.append(((0.0, tip[1, 3] + end[2], TOOL_SHAFT_Z), tuple(half_K)))
-    boxes = np.array([[c, h] for c, h in geoms], float)
+    return np.array([[c, h] for c, h in geoms], float)
+
+
+def tool_inertial(name: str) -> tuple[float, np.ndarray]:
+    """(mass kg, centre of mass (3,) in K) of a tool: the load data of a coupled tool."""
+    c, _ = _box_inertial(tool_boxes(name), TOOL_MASS[name], None)
+    return TOOL_MASS[name], np.asarray(c, float)
+
+
+def _add_tool(parent, name: str, H: np.ndarray | None, free: bool) -> None:
+    """A tool body (frame = its coupling frame K) at pose H in its parent."""
+    kw = {} if H is None else dict(pos=H[:3, 3], quat=quat(H[:3, :3]))
+    b = parent.add_body(name=name, **kw)
+    if free:
+        b.add_freejoint(name=f"{name}/free")
+    boxes = tool_boxes(name)
+    geoms = [(c, h) for c, h in boxes]
+    tip = tool_tip_pose_K(name)
     c, inertia = _box_inertial(boxes, TOOL_MASS[name], None)
     _set_inertial(b, c, inertia, TOOL_MASS[name])
     for i, (centre, half) in enumerate(geoms):

@@ -49,6 +49,7 @@ class Take(CellSkill):
     """World-state bookkeeping of a pick: `holder` (gripper or tool) now carries the object at H_AP."""
 
     name = "Take"
+    changes_load = True
 
     def __init__(self, obj: str, holder: str, H_AP: np.ndarray):
         self.obj, self.holder, self.H_AP = obj, holder, H_AP
@@ -74,6 +75,7 @@ class Leave(CellSkill):
     task frame where the last motion ended, or the planned one), joined to `join_to` if given."""
 
     name = "Leave"
+    changes_load = True
 
     def __init__(self, obj: str, state: ObjectState, H_BT_planned: np.ndarray, join_to: str | None = None,
                  holder: str | None = None):
@@ -487,3 +489,121 @@ class TaskSkill(SkillSequence):
                 kids.append(OBJECT_SKILLS[name](self.step))
         return kids
 
+
+
+# ---------------------------------------------------------------------------------------------- localisation
+TOUCH_FORCE = 8.0  # N, the contact threshold of a touch (as GUARD_FORCE)
+FINGER_HALF = 0.010  # m, the closed fingers' block reaches this far from the TCP across and below it (scene.py)
+
+
+class _Touch(CellSkill):
+    """One touch: a guarded motion of the closed fingers against a face (outward normal u) expected at p;
+    records the face's measured offset along u."""
+
+    name = "Touch"
+
+    def __init__(self, key: str, p: np.ndarray, u: np.ndarray, reach: float, sink: dict):
+        self.key, self.p, self.u, self.reach, self.sink = key, p, u, reach, sink
+
+    def params(self):
+        return {"touch": self.key, "p": np.round(self.p, 4).tolist(), "u": np.round(self.u, 3).tolist()}
+
+    def _H(self, d: float) -> np.ndarray:
+        """The TCP pointing down, y_T along u (a side face) or x_T along x_B, d beyond the face."""
+        z = np.array([0.0, 0.0, -1.0])
+        y = self.u if abs(self.u[2]) < 0.5 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(y, z)
+        return pose(np.column_stack([x, y, z]), self.p + self.u * (FINGER_HALF + d))
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "touch", 2 * self.reach / moves.CONTACT_SPEED)
+
+    def execute(self, ctx, path):
+        m = moves.move_linear(ctx.robot, ctx.cell.robot_model, ctx.cell.H_A_tcp, self._H(-self.reach),
+                              speed=moves.CONTACT_SPEED, stiffness=moves.SOFT, guard_force=TOUCH_FORCE,
+                              direction=-self.u)
+        if not m.ok or not m.contact:
+            return self._result(SkillMode.EXECUTE, SkillOutcome.NO_CONTACT,
+                                f"no face within {self.reach * 1e3:.0f} mm of where {self.key} was expected",
+                                m.duration_s)
+        face = m.H_BT[:3, 3] - self.u * FINGER_HALF
+        self.sink[self.key] = float((face - self.p) @ self.u)
+        return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED, f"offset {self.sink[self.key] * 1e3:+.2f} mm",
+                            m.duration_s)
+
+
+class _Update(CellSkill):
+    """The located pose into the world state: the shift from the end and side touches, the yaw from the two
+    on the side."""
+
+    name = "UpdatePose"
+
+    def __init__(self, obj: str, sink: dict, span: float, centre: np.ndarray, e_long: np.ndarray, u_side: np.ndarray):
+        self.obj, self.sink, self.span, self.centre = obj, sink, span, centre
+        self.e_long, self.u_side = e_long, u_side
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "", 0.0)
+
+    def execute(self, ctx, path):
+        return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED,
+                            ", ".join(f"{k} {v * 1e3:+.2f} mm" for k, v in self.sink.items()), 0.0)
+
+    def effects(self, ctx, result):
+        if ctx.robot is None:
+            return
+        k = self.sink
+        # a turn by yaw moves the side's touch points, +-span/2 along e_long, by +-yaw span/2 (z x e_long).u_side
+        yaw = (k["side2"] - k["side1"]) / self.span / float(np.cross([0.0, 0.0, 1.0], self.e_long) @ self.u_side)
+        shift = -k["end"] * self.e_long + 0.5 * (k["side1"] + k["side2"]) * self.u_side  # the end face: u = -e_long
+        R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+        o = ctx.world.get(self.obj)
+        H = pose(p=shift) @ pose(R, self.centre - R @ self.centre) @ o.H_WO  # z: it rests on the fixture plate
+        cov = np.diag([0.3e-3 ** 2, 0.3e-3 ** 2, 0.3e-3 ** 2, 1e-6, 1e-6, (0.3e-3 / self.span) ** 2])
+        ctx.world.set_pose(self.obj, H, cov)
+
+
+class LocateByTouch(SkillSequence):
+    """Locate a part lying in the fixture by touching it with the closed fingers, from its joint torques alone:
+    the end face of its long axis nearer the robot's side, and the side facing the robot at two places along it
+    (the yaw), each from past the bound of its offset; the world state takes the located pose with a
+    covariance of the touches' resolution."""
+
+    name = "LocateByTouch"
+
+    def __init__(self, part: str):
+        self.part = part
+
+    def params(self):
+        return {"part": self.part}
+
+    def children(self, ctx, mode):
+        o = ctx.world.by_part(self.part)
+        lo, hi = ctx.cell.parts[self.part].geom.mesh.bounds
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        w = corners @ o.H_WO[:3, :3].T + o.H_WO[:3, 3]
+        blo, bhi = w.min(axis=0), w.max(axis=0)
+        c = 0.5 * (blo + bhi)
+        ext = bhi - blo
+        i_long = 0 if ext[0] >= ext[1] else 1
+        e_long = np.eye(3)[i_long]
+        # the side facing the arm's base (at the origin of B), or +y when the part lies across it
+        u_side = -np.sign(c[1 - i_long]) * np.eye(3)[1 - i_long] if abs(c[1 - i_long]) > 1e-3 else np.eye(3)[1]
+        if i_long == 1 and abs(c[0]) > 1e-3:
+            u_side = -np.sign(c[0]) * np.eye(3)[0]
+        z_touch = blo[2] + min(0.02, 0.5 * ext[2])  # low on the side, the fingertips clear of the plate
+        reach = float(np.sqrt(3.0 * o.cov[0, 0])) + 0.005  # m: past the uniform offset's bound
+        span = 0.6 * ext[i_long]
+        side = c + u_side * (0.5 * ext[1 - i_long])
+        sink: dict = {}
+        touches = [("end", c - e_long * 0.5 * ext[i_long], -e_long),
+                   ("side1", side - e_long * span / 2, u_side), ("side2", side + e_long * span / 2, u_side)]
+        kids = [PutDownTool(ctx.tool)] if ctx.tool else []
+        kids.append(Release(0.0))
+        for key, p, u in touches:
+            p = np.array([p[0], p[1], z_touch])
+            t = _Touch(key, p, u, reach, sink)
+            start = t._H(reach + 0.005)
+            kids += [MoveFree(start, what=f"beside {self.part} ({key})"), t,
+                     MoveLinear(start, speed=moves.CONTACT_SPEED, what="off the face")]
+        return kids + [_Update(o.id, sink, span, c, e_long, u_side)]

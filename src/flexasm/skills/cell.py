@@ -113,6 +113,23 @@ class CellModel:
         """The task frame T in A: the gripper's TCP, or the mounted tool's tip."""
         return self.H_A_tcp if tool is None else self.H_AK @ S.tool_tip_pose_K(tool)
 
+    def payload(self, world: WorldState, tool: str | None, in_hand: dict[str, np.ndarray]) -> tuple[float, np.ndarray]:
+        """(mass kg, centre of mass (3,) in A) of what the flange carries beyond the gripper: the coupled tool
+        and the carried parts, as believed (the robot's load data)."""
+        masses, coms = [], []
+        if tool is not None:
+            m, c_K = S.tool_inertial(tool)
+            masses.append(m)
+            coms.append(self.H_AK[:3, :3] @ c_K + self.H_AK[:3, 3])
+        for oid, H_AP in in_hand.items():
+            geom = self.parts[world.get(oid).part].geom
+            masses.append(geom.mass)
+            coms.append(H_AP[:3, :3] @ geom.centre_of_mass + H_AP[:3, 3])
+        if not masses:
+            return 0.0, np.zeros(3)
+        m = float(sum(masses))
+        return m, np.sum([mi * ci for mi, ci in zip(masses, coms)], axis=0) / m
+
     def goal_pose(self, part: str, world: WorldState) -> np.ndarray:
         """H_BP of `part` at its goal, relative to the believed pose of the base part."""
         base = self.product.parts[self.product.base]

@@ -172,6 +172,7 @@ class LockTool(CellSkill):
     """Couple the tool at the flange; succeeds when the changer reads the expected tool's id."""
 
     name = "LockTool"
+    changes_load = True
 
     def __init__(self, tool: str):
         self.tool = tool
@@ -195,6 +196,7 @@ class LockTool(CellSkill):
 
 class UnlockTool(CellSkill):
     name = "UnlockTool"
+    changes_load = True
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
         ctx.tool = None

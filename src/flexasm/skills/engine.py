@@ -61,6 +61,7 @@ class CellSkill(ABC):
 
     name: str = "skill"
     level: str = "device"  # "device", "object" or "application" (Publication 1 Fig. 7)
+    changes_load: bool = False  # the load on the flange changes with it: the robot's load data follow
 
     def params(self) -> dict:
         """The skill's parameters as JSON data (stored with its start)."""
@@ -112,6 +113,8 @@ class CellSkill(ABC):
             except WorldStateError as e:  # the world state refuses: the skill did not do what it claims
                 result = self._result(mode, SkillOutcome.PRECONDITION_FAILED, f"world state: {e}",
                                       result.duration_s, result.details)
+        if result.succeeded and self.changes_load and ctx.robot is not None and mode is SkillMode.EXECUTE:
+            ctx.robot.set_payload(*ctx.cell.payload(ctx.world, ctx.tool, ctx.in_hand))
         if mode in (SkillMode.SIMULATE, SkillMode.PREDICT):
             ctx.clock += result.duration_s if self.level == "device" else 0.0
         if sid is not None:
