@@ -182,7 +182,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 def validate_cmd(
     product: str = typer.Argument(..., help="product file (YAML/JSON) or the name of a shipped example"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
-    max_replans: int = typer.Option(5, "--max-replans", min=0, max=50,
+    max_replans: int = typer.Option(8, "--max-replans", min=0, max=50,
                                     help="how often a refused step may go back to the planner"),
     seed: int = typer.Option(0, help="seed of the motion planner"),
 ):

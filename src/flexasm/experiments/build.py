@@ -93,18 +93,18 @@ def execute(product: Product, validation: Validation, layout: CellLayout, *, see
                     H_B_product=cell.H_BW)
     robot = sim.robot
     ctx = SkillContext(world=cell.initial_world(), cell=cell, robot=robot, store=store, run_id=run_id,
-                       rng=np.random.default_rng(seed + 1), on_event=on_event)
+                       rng=np.random.default_rng(seed + 1), on_event=on_event, q_hints=dict(validation.q_hints))
     t_robot0 = robot.measure().t
     rows, failures = [], []
     base = product.parts[product.base].name
-    loc = LocateByTouch(base).run(ctx, SkillMode.EXECUTE)
+    loc = LocateByTouch(base).run(ctx, SkillMode.EXECUTE, "0")
     if not loc.succeeded:
         failures.append({"step": 0, "task_type": "locate_base", "outcome": loc.outcome.value,
                          "skill": loc.details.get("failed", ""), "reason": loc.reason})
         steps = []
     for s in steps:
         t_start = robot.measure().t
-        r = TaskSkill(s).run(ctx, SkillMode.EXECUTE)
+        r = TaskSkill(s).run(ctx, SkillMode.EXECUTE, str(s.step))
         rows.append({"step": s.step, "task_type": s.task_type, "moving": list(s.moving), "outcome": r.outcome.value,
                      "reason": r.reason, "time_s": round(robot.measure().t - t_start, 2)})
         if not r.succeeded:
@@ -128,7 +128,7 @@ def execute(product: Product, validation: Validation, layout: CellLayout, *, see
 
 
 def build(product: Product, layout: CellLayout = CellLayout(), *, seed: int = 0, offset_max: float | None = None,
-          store=None, on_event=None, max_replans: int = 5) -> BuildResult:
+          store=None, on_event=None, max_replans: int = 8) -> BuildResult:
     """Plan, validate and execute `product`; a plan that does not validate is not executed."""
     t0 = time.perf_counter()
     v = validate(product, layout, max_replans=max_replans, seed=seed)

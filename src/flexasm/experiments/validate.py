@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexasm.planning.planner import plan
+from flexasm.planning.planner import grasp_key, plan
 from flexasm.planning.spec import Product
 from flexasm.skills.assembly import LocateByTouch, TaskSkill
 from flexasm.skills.base import SkillMode
@@ -40,6 +40,8 @@ class Validation:
     wall_s: float = 0.0
     why_excluded: list[str] = field(default_factory=list)  # each exclusion's reason: the failing skill's
     steps: list = field(default_factory=list)  # the validated (or last tried) plan's steps (planner.Step)
+    q_hints: dict = field(default_factory=dict)  # skill path -> the joints its transfer's target was reached with
+    grasps_refused: list = field(default_factory=list)  # grasps sent back to the planner: step, grasp, reason
 
     def to_json(self) -> dict:
         predicted = sum(t["predicted_s"] for t in self.tasks)
@@ -48,23 +50,28 @@ class Validation:
                 "fixture_yaw_deg": None if self.fixture_yaw is None else round(float(np.degrees(self.fixture_yaw)), 1),
                 "tasks": self.tasks, "tasks_valid": sum(t["outcome"] == "succeeded" for t in self.tasks),
                 "predicted_time_s": round(predicted, 1), "per_joining_operation_s": round(predicted / n, 1),
+                "grasps_refused": self.grasps_refused,
                 "excluded": [{"moving": m, "fixed": f, "reason": w} for (m, f), w in
                              zip(self.excluded, self.why_excluded + [""] * len(self.excluded))],
                 "reason": self.reason,
                 "wall_s": round(self.wall_s, 2)}
 
 
-def _try(product: Product, steps, layout: CellLayout, yaw: float, seed: int) -> tuple[list[dict], int | None]:
-    """Simulate every task with the product turned by `yaw`; (task rows, index of the failing step or None)."""
+def _try(product: Product, steps, layout: CellLayout, yaw: float, seed: int,
+         hints: dict) -> tuple[list[dict], int | None]:
+    """Simulate every task with the product turned by `yaw`; (task rows, index of the failing step, -1 for the
+    base's localisation, or None);
+    `hints` takes the joints of each transfer's target."""
     cell = CellModel(product, steps, layout, fixture_yaw=yaw)
-    ctx = SkillContext(world=cell.initial_world(), cell=cell, rng=np.random.default_rng(seed), q=HOME_Q.copy())
+    ctx = SkillContext(world=cell.initial_world(), cell=cell, rng=np.random.default_rng(seed), q=HOME_Q.copy(),
+                       q_hints=hints)
     rows = []
-    loc = LocateByTouch(product.parts[product.base].name).run(ctx, SkillMode.SIMULATE)
+    loc = LocateByTouch(product.parts[product.base].name).run(ctx, SkillMode.SIMULATE, "0")
     if not loc.succeeded:
         return [{"step": 0, "task_type": "locate_base", "moving": [], "skills": ["LocateByTouch"],
-                 "outcome": loc.outcome.value, "reason": loc.reason, "predicted_s": 0.0}], 0
+                 "outcome": loc.outcome.value, "reason": loc.reason, "predicted_s": 0.0}], -1
     for k, s in enumerate(steps):
-        r = TaskSkill(s).run(ctx, SkillMode.SIMULATE)
+        r = TaskSkill(s).run(ctx, SkillMode.SIMULATE, str(s.step))
         rows.append({"step": s.step, "task_type": s.task_type, "moving": list(s.moving), "skills": list(s.skills),
                      "outcome": r.outcome.value, "reason": r.reason, "predicted_s": round(r.duration_s, 2)})
         if not r.succeeded:
@@ -72,32 +79,52 @@ def _try(product: Product, steps, layout: CellLayout, yaw: float, seed: int) -> 
     return rows, None
 
 
-def validate(product: Product, layout: CellLayout = CellLayout(), *, max_replans: int = 5, seed: int = 0,
+def _with(grasps_refused: list, v: Validation) -> Validation:
+    v.grasps_refused = grasps_refused
+    return v
+
+
+def validate(product: Product, layout: CellLayout = CellLayout(), *, max_replans: int = 8, seed: int = 0,
              exclude=()) -> Validation:
     t0 = time.perf_counter()
     excluded = [(sorted(m), sorted(f)) for m, f in exclude]
     last_rows: list[dict] = []
     last_steps: list = []
     last_yaw = None
+    last_hints: dict = {}
+    refused_grasps: list = []
+    grasps_refused: list[dict] = []
     why: list[str] = ["given"] * len(excluded)
     for attempt in range(max_replans + 1):
-        r = plan(product, exclude=excluded)
+        r = plan(product, exclude=excluded, exclude_grasps=refused_grasps)
         if not r.feasible:
-            return Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
+            return _with(grasps_refused, Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
                               "no assembly sequence is left without the excluded joinings", time.perf_counter() - t0,
-                              why, last_steps)
+                              why, last_steps, last_hints))
         best = None
         for yaw in FIXTURE_TURNS:
-            rows, failed = _try(product, r.steps, layout, yaw, seed)
+            hints: dict = {}
+            rows, failed = _try(product, r.steps, layout, yaw, seed, hints)
             if failed is None:
-                return Validation(product.name, True, attempt, yaw, rows, excluded, "", time.perf_counter() - t0,
-                                  why, list(r.steps))
+                v = Validation(product.name, True, attempt, yaw, rows, excluded, "", time.perf_counter() - t0, why,
+                               list(r.steps), hints)
+                return _with(grasps_refused, v)
             if best is None or failed > best[1]:
-                best = (rows, failed, yaw)
-        last_rows, failed, last_yaw = best
+                best = (rows, failed, yaw, hints)
+        last_rows, failed, last_yaw, last_hints = best
         last_steps = list(r.steps)
+        if failed < 0:
+            return _with(grasps_refused, Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
+                                                    f"the base part cannot be located: {last_rows[0]['reason']}",
+                                                    time.perf_counter() - t0, why, last_steps, last_hints))
         s = r.steps[failed]
+        reason = f"{last_rows[failed]['outcome']}: {last_rows[failed]['reason']}"
+        if "centre_m" in s.grasp and last_rows[failed]["outcome"] == "unreachable":
+            refused_grasps.append(grasp_key(s.grasp))  # the joining again, with its next grasp
+            grasps_refused.append({"step": s.step, "grasp": s.grasp, "reason": reason})
+            continue
         excluded.append((sorted(s.moving), sorted(s.fixed)))
-        why.append(f"{last_rows[failed]['outcome']}: {last_rows[failed]['reason']}")
-    return Validation(product.name, False, max_replans, last_yaw, last_rows, excluded,
-                      f"no valid plan within {max_replans} replans", time.perf_counter() - t0, why, last_steps)
+        why.append(reason)
+    return _with(grasps_refused, Validation(product.name, False, max_replans, last_yaw, last_rows, excluded,
+                      f"no valid plan within {max_replans} replans", time.perf_counter() - t0, why, last_steps,
+                      last_hints))

@@ -264,10 +264,11 @@ def _cartesian(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, H_to: np
 
 def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng: np.random.Generator,
                  time_limit: float = 2.0, resolution: float = 0.01, cartesian_points: int = 5,
-                 ik_kw: dict | None = None) -> PathResult:
+                 ik_kw: dict | None = None, goal_seeds=()) -> PathResult:
     """The pick-place transfer from q_start to the TCP pose H_BT_goal: lift, free segment, approach.
 
     lift: m along +z of B, from the start pose up and from above the goal down.
+    goal_seeds: further IK seeds for the goal, tried in order when the start's seed (and its restarts) fail.
     The lift and approach are straight TCP lines (IK at `cartesian_points` points each, orientation held)
     checked for penetration only (the gripper starts and ends near surfaces); the free segment keeps the
     arm's margin. Returns the whole joint path; `stages` gives each stage's index range in it.
@@ -282,6 +283,11 @@ def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng
     H_above = _lifted(H_BT_goal, lift)
     # The goal's IK seeded from the start; the pose above the goal seeded from the goal's solution.
     goal = solve_ik(arm, H_BT_goal, q_start, collision_margin=0.0, **ik_kw)
+    for seed in goal_seeds:  # e.g. where the validation found the goal: tried when the start's seed fails
+        if goal.success:
+            break
+        goal = solve_ik(arm, H_BT_goal, seed, collision_margin=0.0, **{k: v for k, v in ik_kw.items()
+                                                                         if k not in ("restarts", "rng")})
     if not goal.success:
         return _fail(n, PathReason.IK_GOAL, t0, f"goal: {goal.reason} (pos_err {goal.pos_err:.2e} m)")
     above = solve_ik(arm, H_above, goal.q, **ik_kw)

@@ -35,6 +35,7 @@ from flexasm.planning.kit import BRACKET_LEG, BRACKET_WIDTH, PROFILE_SIZE, SCREW
 from flexasm.planning.spec import PlacedPart
 
 TOOLS = {"screw": "screwdriver", "slot_nut": "nut_tool"}  # the rest: "gripper"
+BRACKET_TILTS_DEG = (30.0, 45.0)  # deg, leant grasps of a bracket's foot (after the upright ones)
 SWEEP = 1.0  # m, how far a joining motion is followed for the fingers (past it the parts are apart)
 
 # The space a tool takes beside the part it carries, as boxes (lo, hi) in the part frame (flexasm.robot.scene
@@ -88,6 +89,12 @@ def _database(geom: PartGeometry, step: float, finger_width: float,
         for c, n in (((0.75 * L, 0.0, h), -ex), ((0.75 * L, 0.0, h), -ez),
                      ((h, 0.0, 0.75 * L), -ez), ((h, 0.0, 0.75 * L), -ex)):
             C.append(c), A.append(ey), N.append(n), W.append(BRACKET_WIDTH)
+        # from outside a foot with the palm leant away from the other foot (and the profile it stands on):
+        # the arm's wrist keeps clear of that profile
+        for t in np.radians(BRACKET_TILTS_DEG):
+            for c, n in (((0.75 * L, 0.0, h), -(np.cos(t) * ez + np.sin(t) * ex)),
+                         ((h, 0.0, 0.75 * L), -(np.cos(t) * ex + np.sin(t) * ez))):
+                C.append(c), A.append(ey), N.append(n), W.append(BRACKET_WIDTH)
     elif geom.type == "mesh":
         to_obb = geom.mesh.bounding_box_oriented
         H, ext = np.asarray(to_obb.primitive.transform), np.asarray(to_obb.primitive.extents)

@@ -93,9 +93,10 @@ def _task(product: Product, cut: Cut, maps: DisassemblyMaps, k: int) -> str:
 
 class _Search:
     def __init__(self, product: Product, maps: DisassemblyMaps, graph: AndOrGraph, settings: PlanSettings,
-                 exclude: frozenset = frozenset()):
+                 exclude: frozenset = frozenset(), exclude_grasps: frozenset = frozenset()):
         self.p, self.maps, self.graph, self.s = product, maps, graph, settings
         self.exclude = exclude  # {(moving names, fixed names)}: joinings the validation refused
+        self.exclude_grasps = exclude_grasps  # {grasp_key(...)}: grasps the validation refused
         self.e = settings.evaluation
         self.up = -product.gravity
         self.boxes = []
@@ -136,6 +137,7 @@ class _Search:
             com = (self.mass[mv] @ self.com[mv]) / self.mass[mv].sum()
             for k in order[: self.e.directions_tried]:
                 gs = self.table.feasible(mv, sorted(cut.fixed), int(k), D[k], com)
+                gs = [g for g in gs if grasp_key(g.to_json(self.p.names)) not in self.exclude_grasps]
                 if gs:
                     out = ("gripper", int(k), gs[0])
                     break
@@ -181,19 +183,26 @@ class _Search:
         return self.linearise(cut.fixed, fkey) + self.linearise(cut.moving, mkey) + [cut]
 
 
+def grasp_key(grasp: dict) -> tuple:
+    """A planned grasp's identity (a step's `grasp`): part, pad centre (mm) and approach, rounded."""
+    return (grasp["part"], tuple(np.round(np.asarray(grasp["centre_m"]) * 1e3, 1)),
+            tuple(np.round(grasp["approach"], 3)))
+
+
 def plan(product: Product, settings: PlanSettings = PlanSettings(), rng: np.random.Generator | None = None,
-         cache: MapCache | None = None, exclude=()) -> PlanResult:
+         cache: MapCache | None = None, exclude=(), exclude_grasps=()) -> PlanResult:
     """Plan `product`: maps, AND/OR graph, grasps, the chosen sequence (see the module doc).
 
     exclude: joinings the plan must not use, as (moving part names, fixed part names) pairs: the steps the
-    validation in simulate mode refused (`flexasm.experiments.build`)."""
+    validation in simulate mode refused (`flexasm.experiments.validate`); exclude_grasps: grasps it refused
+    (`grasp_key` of a step's grasp), so that the joining is tried with its next grasp."""
     t0 = time.perf_counter()
     maps = analyse(product, settings.disassembly, cache)
     t1 = time.perf_counter()
     graph = build_graph(product, maps, settings.graph, rng)
     t2 = time.perf_counter()
-    search = _Search(product, maps, graph, settings,
-                     frozenset((frozenset(m), frozenset(f)) for m, f in exclude))
+    search = _Search(product, maps, graph, settings, frozenset((frozenset(m), frozenset(f)) for m, f in exclude),
+                     frozenset(exclude_grasps))
     root = graph.root
     opts = search.best(root) if len(root) > 1 else {(None, None): (0.0, None)}
     t3 = time.perf_counter()

@@ -109,23 +109,38 @@ def _rot_z(a: float) -> np.ndarray:
     return pose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
 
 
-def _reachable_turn(ctx: SkillContext, H_BP: np.ndarray, H_PT: np.ndarray, part_type: str) -> np.ndarray:
-    """The task frame for a part at H_BP, over the part's symmetric turns about its z: the turn whose inverse
-    kinematics (believed scene, seeded from the current joints) lands nearest the current joints; the
-    untouched one if none is reachable (the motion skill then says why)."""
-    m = SYMMETRY.get(part_type, 1)
-    cands = [H_BP @ _rot_z(2 * np.pi * k / m) @ H_PT for k in range(m)]
-    if m == 1:
+LIMIT_MARGIN = 0.15  # rad, a target whose joints come this near a limit is taken only when no other is found
+
+
+def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
+    """Of equivalent task-frame targets, the one whose inverse kinematics (believed scene, seeded from the
+    current joints) lands nearest the current joints and clear of the joint limits; the first if none is
+    reachable (the motion skill then says why)."""
+    if len(cands) == 1:
         return cands[0]
     arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
     q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
     best, cost = cands[0], np.inf
     for H in cands:
         r = solve_ik(arm, H, q0, collision_margin=0.0, restarts=4, rng=ctx.rng)
-        c = float(np.abs(r.q - q0).sum()) if r.success else np.inf
+        if not r.success:
+            continue
+        near_limit = np.any((r.q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - r.q < LIMIT_MARGIN))
+        c = float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0)
         if c < cost:
             best, cost = H, c
     return best
+
+
+def _reachable_turn(ctx: SkillContext, H_BP: np.ndarray, H_PT: np.ndarray, part_type: str) -> np.ndarray:
+    """The task frame for a part at H_BP over the part's symmetric turns about its own z (`_best_of`)."""
+    m = SYMMETRY.get(part_type, 1)
+    return _best_of(ctx, [H_BP @ _rot_z(2 * np.pi * k / m) @ H_PT for k in range(m)])
+
+
+def _gripper_turn(ctx: SkillContext, H_BT: np.ndarray) -> np.ndarray:
+    """A finger grasp or its twin: the parallel gripper turned half about its approach holds the part alike."""
+    return _best_of(ctx, [H_BT, H_BT @ _rot_z(np.pi)])
 
 
 def _H_PT(ctx: SkillContext, obj: str) -> np.ndarray:
@@ -241,12 +256,13 @@ class PickUpGroupFromStorage(SkillSequence):
                            Magnet(True), Take(o.id, "nut_tool", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
         if o.type == "screw":
             return [PickUpScrew(part)]
+        if ctx.tool:  # the fingers: the tool back into the rack first, then this skill from there
+            return [PutDownTool(ctx.tool), PickUpGroupFromStorage(self.step, self.side)]
         g = ctx.cell.grasps[part]
-        H_BT = o.H_WO @ g.H_PT
+        H_BT = _gripper_turn(ctx, o.H_WO @ g.H_PT)
         up = np.array([0.0, 0.0, LIFT])
-        H_AP = ctx.cell.H_A_tcp @ inv(g.H_PT)
-        kids = [PutDownTool(ctx.tool)] if ctx.tool else []
-        return kids + [Release(min(g.width + OPEN_MARGIN, 0.11)), MoveFree(_shift(H_BT, up), what=f"above {part}"),
+        H_AP = ctx.cell.H_A_tcp @ inv(inv(o.H_WO) @ H_BT)
+        return [Release(min(g.width + OPEN_MARGIN, 0.11)), MoveFree(_shift(H_BT, up), what=f"above {part}"),
                        MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"), Grip(max(g.width - 0.01, 0.0)),
                        Take(o.id, "gripper", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
 
@@ -374,9 +390,56 @@ class PlaceSlotNutIntoProfile(SkillSequence):
         return [MoveFree(H_BT, what=f"{nut} at its slot's end")]
 
 
+class EnterSlot(CellSkill):
+    """Push the nut on the blade into its slot's end, guarded: where it meets the profile's end face instead of
+    the cavity (a jam), back off and try the next offset across the slot (a search over the clearance)."""
+
+    name = "EnterSlot"
+    level = "device"
+    STEP = 0.4e-3  # m, the search's step across the slot: below the nut's 0.5 mm clearance in the cavity
+    DEPTH = 0.012  # m, past the end face: the nut is in the cavity
+    JAM_FORCE = 15.0  # N, along the slot: the nut stands on the end face
+
+    def __init__(self, H_BT_entry: np.ndarray, d: np.ndarray, out: float):
+        self.H, self.d, self.out = H_BT_entry, d, out
+
+    def params(self):
+        return {"entry": np.round(self.H[:3, 3], 4).tolist(), "depth_m": self.DEPTH}
+
+    def _offsets(self):
+        """Offsets across the slot (tip y, z), nearest first, out to 3 steps: the nut's pocket clearance and the
+        base's localisation error together."""
+        g = [(i * self.STEP, j * self.STEP) for i in range(-3, 4) for j in range(-3, 4)]
+        return sorted(g, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "entry",
+                            (self.out + self.DEPTH) / moves.CONTACT_SPEED)
+
+    def execute(self, ctx, path):
+        H_AT, model = ctx.cell.H_A_task(ctx.tool), ctx.cell.robot_model
+        y, z = self.H[:3, 1], self.H[:3, 2]  # across the slot: the tip's y and z (x lies along it)
+        total = 0.0
+        for k, (dy, dz) in enumerate(self._offsets()):
+            start = _shift(self.H, dy * y + dz * z)
+            m = moves.move_linear(ctx.robot, model, H_AT, start, speed=moves.CONTACT_SPEED)
+            total += m.duration_s
+            inside = _shift(start, self.d * (self.out + self.DEPTH))
+            m = moves.move_linear(ctx.robot, model, H_AT, inside, speed=moves.CONTACT_SPEED, stiffness=moves.SLIDE,
+                                  guard_force=self.JAM_FORCE, direction=self.d, oscillation=moves.SLIDE_OSCILLATION)
+            total += m.duration_s
+            if m.ok and not m.contact:
+                return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED,
+                                    f"in the slot at try {k + 1} ({dy * 1e3:+.1f}, {dz * 1e3:+.1f} mm)", total)
+            if not m.ok:
+                ctx.robot.reset_status()
+        return self._result(SkillMode.EXECUTE, SkillOutcome.NO_PROGRESS,
+                            f"the nut did not enter its slot in {len(self._offsets())} tries", total)
+
+
 class MoveSlotNutInProfile(SkillSequence):
-    """Slide the nut along the slot to its goal, leave it there (a spring-ball nut stays), lift the blade out
-    through the slot opening."""
+    """Slide the nut into and along the slot to its goal, leave it there (a spring-ball nut stays), lift the
+    blade out through the slot opening."""
 
     name = "MoveSlotNutInProfile"
 
@@ -392,11 +455,14 @@ class MoveSlotNutInProfile(SkillSequence):
         H_BN, out = _slot_entry(ctx, self.step, nut)
         d = _direction_B(ctx, self.step)
         # the same turn as at the slot's end (where PlaceSlotNutIntoProfile brought it): along the slot from there
-        H_BT = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
-        H_BT = _shift(H_BT, d * out)
+        H_entry = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
+        H_BT = _shift(H_entry, d * out)
         conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
         out_of_slot = -H_BT[:3, 2] * APPROACH  # the blade leaves through the opening, against the nut's z
-        return [MoveLinear(H_BT, speed=moves.CONTACT_SPEED, stiffness=moves.SOFT, what=f"{nut} along the slot"),
+        return [EnterSlot(H_entry, d, 0.005),  # the entry leaves 5 mm to the end face (_slot_entry)
+                MoveLinear(H_BT, speed=moves.CONTACT_SPEED, stiffness=moves.SLIDE, oscillation=moves.SLIDE_OSCILLATION,
+                           what=f"{nut} along the slot"),
+                MoveLinear(H_BT, speed=moves.CONTACT_SPEED, what=f"{nut} at its place"),
                 Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=ctx.world.by_part(conn.profile).id),
                 MoveLinear(_shift(H_BT, out_of_slot), what="the blade out of the slot")]
 

@@ -42,22 +42,25 @@ class MoveFree(CellSkill):
     def params(self) -> dict:
         return {"H_BT": np.round(self.H_BT, 5).tolist(), "lift_m": self.lift, "to": self.what}
 
-    def _plan(self, ctx: SkillContext, q0: np.ndarray):
+    def _plan(self, ctx: SkillContext, q0: np.ndarray, path: str):
         arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
-        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw={"restarts": 12, "rng": ctx.rng})
+        hint = ctx.q_hints.get(path)  # where the validation reached this target
+        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw={"restarts": 40, "rng": ctx.rng},
+                            goal_seeds=() if hint is None else (hint,))
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
-        r = self._plan(ctx, ctx.q)
+        r = self._plan(ctx, ctx.q, path)
         if not r.success:
             return self._result(SkillMode.SIMULATE, SkillOutcome.UNREACHABLE,
                                 f"no transfer to {self.what or 'the target'}: {r.reason} {r.detail}"[:300], 0.0)
         t, _ = time_parametrize(r.path, moves.TRANSFER_DQ_MAX, moves.TRANSFER_DDQ_MAX)
         ctx.q = r.path[-1]
+        ctx.q_hints[path] = r.path[-1]
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, f"{len(r.path)} waypoints ({r.planner})",
                             float(t[-1]), {"planning_s": round(r.planning_time_s, 3)})
 
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
-        r = self._plan(ctx, _q(ctx))
+        r = self._plan(ctx, _q(ctx), path)
         if not r.success:
             return self._result(SkillMode.EXECUTE, SkillOutcome.UNREACHABLE,
                                 f"no transfer to {self.what or 'the target'}: {r.reason} {r.detail}"[:300], 0.0)
@@ -75,11 +78,12 @@ class MoveLinear(CellSkill):
     name = "MoveLinear"
 
     def __init__(self, H_BT, speed: float = moves.LINEAR_SPEED, guard_force: float | None = None,
-                 contact: str = "none", stiffness=moves.STIFF, H_BT_check=None, what: str = ""):
+                 contact: str = "none", stiffness=moves.STIFF, H_BT_check=None, what: str = "",
+                 oscillation=moves.NO_OSCILLATION):
         self.H_BT = np.asarray(H_BT, float)
         self.speed, self.guard_force, self.contact, self.stiffness = speed, guard_force, contact, stiffness
         self.H_BT_check = self.H_BT if H_BT_check is None else np.asarray(H_BT_check, float)
-        self.what = what
+        self.what, self.oscillation = what, oscillation
 
     def params(self) -> dict:
         return {"H_BT": np.round(self.H_BT, 5).tolist(), "speed_m_s": self.speed, "guard_force_N": self.guard_force,
@@ -105,7 +109,8 @@ class MoveLinear(CellSkill):
 
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
         m = moves.move_linear(ctx.robot, ctx.cell.robot_model, ctx.cell.H_A_task(ctx.tool), self.H_BT,
-                              speed=self.speed, stiffness=self.stiffness, guard_force=self.guard_force)
+                              speed=self.speed, stiffness=self.stiffness, guard_force=self.guard_force,
+                              oscillation=self.oscillation)
         details = {"H_BT_end": None if m.H_BT is None else np.round(m.H_BT, 5).tolist(), "contact": m.contact,
                    "force_N": round(m.force, 2)}
         if not m.ok:

@@ -49,6 +49,7 @@ class SkillContext:
     tool: str | None = None  # the tool coupled at the flange
     in_hand: dict = field(default_factory=dict)  # object id -> H_AP, its believed pose in the flange
     last_H_BT: Any = None  # the task frame where the last straight motion ended (execute mode)
+    q_hints: dict = field(default_factory=dict)  # skill path -> joints the validation reached its target with
 
     def emit(self, kind: str, path: str, name: str, detail: dict) -> None:
         if self.on_event is not None:
@@ -92,8 +93,9 @@ class CellSkill(ABC):
         return 0.0
 
     # ------------------------------------------------------------------ the run
-    def run(self, ctx: SkillContext, mode: SkillMode = SkillMode.EXECUTE, path: str = "") -> SkillResult:
-        path = f"{path}/{self.name}" if path else self.name
+    def run(self, ctx: SkillContext, mode: SkillMode = SkillMode.EXECUTE, path: str = "", tag: str = "") -> SkillResult:
+        """tag: told apart from a sibling of the same name (`#2`, `#3`, ...) in its path."""
+        path = f"{path}/{self.name}{tag}" if path else f"{self.name}{tag}"
         sid = None
         if ctx.store is not None and ctx.run_id is not None and mode in (SkillMode.EXECUTE, SkillMode.SIMULATE):
             sid = ctx.store.skill_started(ctx.run_id, path, self.name, self.params(), ctx.world)
@@ -144,8 +146,10 @@ class SkillSequence(CellSkill):
             kids = self.children(ctx, mode)
         except WorldStateError as e:
             return self._result(mode, SkillOutcome.PRECONDITION_FAILED, f"world state: {e}", 0.0)
+        seen: dict[str, int] = {}
         for kid in kids:
-            r = kid.run(ctx, mode, path)
+            seen[kid.name] = seen.get(kid.name, 0) + 1
+            r = kid.run(ctx, mode, path, f"#{seen[kid.name]}" if seen[kid.name] > 1 else "")
             total += r.duration_s
             done.append(kid.name)
             if not r.succeeded:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flexasm.motion.transfer import time_parametrize
-from flexasm.robot.interface import NO_OSCILLATION, ImpedanceCommand, JointCommand, RobotStatus
+from flexasm.robot.interface import NO_OSCILLATION, ImpedanceCommand, JointCommand, Oscillation, RobotStatus
 from flexasm.robot.kinematics import RobotModel
 
 # Motion settings (flexasm's choices for the build cell; the iiwa 14's joint speed limits are 1.48-3.14 rad/s)
@@ -26,6 +26,11 @@ CONTACT_SPEED = 0.02  # m/s, guarded motions into contact (Publication 4 Table 1
 POS_TOL = 1.0e-3  # m, a Cartesian target is reached within this
 STIFF = (3000.0, 3000.0, 3000.0, 200.0, 200.0, 200.0)  # N/m, Nm/rad: carrying and placing
 SOFT = (800.0, 800.0, 800.0, 60.0, 60.0, 60.0)  # N/m, Nm/rad: guarded motions, compliant on contact
+# sliding along the task frame's x (a slot nut along its slot): stiff along, compliant across, with the
+# oscillation overlay of Publication 4 (Table 1's frequencies) across the motion, so that a part meeting an
+# edge finds the opening
+SLIDE = (2500.0, 500.0, 500.0, 30.0, 30.0, 30.0)  # N/m, Nm/rad
+SLIDE_OSCILLATION = Oscillation(amplitude=(0.0, 3.0, 3.0, 0.15, 0.15, 0.15), frequency=(0.0, 1.5, 2.0, 1.5, 1.4, 1.1))
 
 
 @dataclass
@@ -75,7 +80,7 @@ def follow_joint_path(robot, path: np.ndarray, *, dq_max: float = TRANSFER_DQ_MA
 
 def move_linear(robot, model: RobotModel, H_AT: np.ndarray, H_BT: np.ndarray, *, speed: float = LINEAR_SPEED,
                 stiffness=STIFF, guard_force: float | None = None, direction: np.ndarray | None = None,
-                pos_tol: float = POS_TOL) -> MoveResult:
+                pos_tol: float = POS_TOL, oscillation: Oscillation = NO_OSCILLATION) -> MoveResult:
     """Move the task frame T straight to H_BT under Cartesian impedance.
 
     guard_force: stop when the estimated contact force along `direction` (unit, B; default the motion's)
@@ -88,7 +93,7 @@ def move_linear(robot, model: RobotModel, H_AT: np.ndarray, H_BT: np.ndarray, *,
     H0 = model.fk(m.q, H_AF=H_AT)
     dist = float(np.linalg.norm(H_BT[:3, 3] - H0[:3, 3]))
     u = direction if direction is not None else (H_BT[:3, 3] - H0[:3, 3]) / max(dist, 1e-9)
-    cmd = ImpedanceCommand(H_BT, stiffness=tuple(stiffness), oscillation=NO_OSCILLATION,
+    cmd = ImpedanceCommand(H_BT, stiffness=tuple(stiffness), oscillation=oscillation,
                            max_linear_velocity=speed, max_angular_velocity=np.deg2rad(45.0))
     robot.command(cmd)
     budget = dist / speed + SETTLE_S

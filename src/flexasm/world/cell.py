@@ -145,8 +145,9 @@ def _flat_rotation(part: StoredPart) -> np.ndarray:
     """The storage rotation of a part: approach down (or its largest bounding-box face down), its longest
     horizontal extent along x of B (along the storage rows), or along y for a small part (across them)."""
     c = part.corners()
-    if part.n is not None:
-        R = _down_rotation(part.n)
+    if part.n is not None:  # the face normal nearest the approach down (a leant approach: its nearest face)
+        axes = np.vstack([np.eye(3), -np.eye(3)])
+        R = _down_rotation(axes[int(np.argmax(axes @ np.asarray(part.n, float)))])
     else:
         ext = c.max(axis=0) - c.min(axis=0)
         R = _down_rotation(np.eye(3)[int(np.argmin(ext))])
