@@ -293,18 +293,23 @@ class PickUpScrew(SkillSequence):
 
 
 # ---------------------------------------------------------------------------------------------- joining
-class PlaceGroupOnAssembly(SkillSequence):
+class StepSkill(SkillSequence):
+    """An object-level skill of one planned step (`flexasm.planning.planner.Step`)."""
+
+    def __init__(self, step):
+        self.step = step
+
+    def params(self):
+        return {"step": self.step.step, "moving": list(self.step.moving), "fixed": list(self.step.fixed)}
+
+
+class PlaceGroupOnAssembly(StepSkill):
     """Bring the carried part to its goal on the assembly along the joining direction, stop on contact,
     let go, back off."""
 
     name = "PlaceGroupOnAssembly"
     state = ObjectState.PLACED
 
-    def __init__(self, step):
-        self.step = step
-
-    def params(self):
-        return {"step": self.step.step, "part": self.step.moving[0], "onto": list(self.step.fixed)}
 
     def children(self, ctx, mode):
         part = self.step.grasp.get("part", self.step.moving[0])
@@ -330,16 +335,11 @@ def _in_fixture(ctx: SkillContext, parts) -> bool:
     return any(m.holder == "fixture" for p in parts for m in ctx.world.group_members(ctx.world.by_part(p).id))
 
 
-class _FixedSideInFixture(SkillSequence):
+class _FixedSideInFixture(StepSkill):
     """The steps of a first slot nut that bring the profile to the nut fixture and back to the assembly fixture
     (Publication 1 Fig. 11): nothing to do for a profile clamped in the assembly fixture already; this cell has
     no nut fixture for one in storage."""
 
-    def __init__(self, step):
-        self.step = step
-
-    def params(self):
-        return {"step": self.step.step, "fixed": list(self.step.fixed)}
 
     def children(self, ctx, mode):
         if _in_fixture(ctx, self.step.fixed):
@@ -370,16 +370,11 @@ def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
     return H_BN, out
 
 
-class PlaceSlotNutIntoProfile(SkillSequence):
+class PlaceSlotNutIntoProfile(StepSkill):
     """Bring the nut on the blade to its slot's end, in line with the slot."""
 
     name = "PlaceSlotNutIntoProfile"
 
-    def __init__(self, step):
-        self.step = step
-
-    def params(self):
-        return {"step": self.step.step, "nut": self.step.moving[0]}
 
     def children(self, ctx, mode):
         nut = self.step.moving[0]
@@ -437,17 +432,12 @@ class EnterSlot(CellSkill):
                             f"the nut did not enter its slot in {len(self._offsets())} tries", total)
 
 
-class MoveSlotNutInProfile(SkillSequence):
+class MoveSlotNutInProfile(StepSkill):
     """Slide the nut into and along the slot to its goal, leave it there (a spring-ball nut stays), lift the
     blade out through the slot opening."""
 
     name = "MoveSlotNutInProfile"
 
-    def __init__(self, step):
-        self.step = step
-
-    def params(self):
-        return {"step": self.step.step, "nut": self.step.moving[0]}
 
     def children(self, ctx, mode):
         nut = self.step.moving[0]
@@ -467,16 +457,11 @@ class MoveSlotNutInProfile(SkillSequence):
                 MoveLinear(_shift(H_BT, out_of_slot), what="the blade out of the slot")]
 
 
-class DriveScrew(SkillSequence):
+class DriveScrew(StepSkill):
     """Bring the screw on the bit in line with its hole, push it in until it seats, tighten it."""
 
     name = "DriveScrew"
 
-    def __init__(self, step):
-        self.step = step
-
-    def params(self):
-        return {"step": self.step.step, "screw": self.step.moving[0]}
 
     def children(self, ctx, mode):
         screw = self.step.moving[0]
