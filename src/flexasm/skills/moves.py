@@ -24,6 +24,7 @@ SETTLE_S = 3.0  # s, the most a motion waits past its planned end
 LINEAR_SPEED = 0.10  # m/s, free Cartesian motions (approach, lift)
 CONTACT_SPEED = 0.02  # m/s, guarded motions into contact (Publication 4 Table 1: 20 mm/s)
 POS_TOL = 1.0e-3  # m, a Cartesian target is reached within this
+GUARD_SAMPLES = 3  # consecutive samples above a guard's force make a contact (90 ms at 33 Hz): not a spike
 STIFF = (3000.0, 3000.0, 3000.0, 200.0, 200.0, 200.0)  # N/m, Nm/rad: carrying and placing
 SOFT = (800.0, 800.0, 800.0, 60.0, 60.0, 60.0)  # N/m, Nm/rad: guarded motions, compliant on contact
 # sliding along the task frame's x (a slot nut along its slot): stiff along, compliant across, with the
@@ -97,7 +98,7 @@ def move_linear(robot, model: RobotModel, H_AT: np.ndarray, H_BT: np.ndarray, *,
                            max_linear_velocity=speed, max_angular_velocity=np.deg2rad(45.0))
     robot.command(cmd)
     budget = dist / speed + SETTLE_S
-    f_along = 0.0
+    f_along, above = 0.0, 0
     while True:
         why = _stopped(robot)
         H = model.fk(m.q, H_AF=H_AT)
@@ -106,7 +107,8 @@ def move_linear(robot, model: RobotModel, H_AT: np.ndarray, H_BT: np.ndarray, *,
         if guard_force is not None:
             f = tcp_force(model, m.q, m.tau_ext, H_AT)[:3]
             f_along = float(-(f @ u))  # the contact pushes back against the motion
-            if f_along > guard_force and m.t - t0 > 0.1:
+            above = above + 1 if f_along > guard_force else 0
+            if above >= GUARD_SAMPLES and m.t - t0 > 0.1:
                 robot.command(ImpedanceCommand(H, stiffness=tuple(stiffness), oscillation=NO_OSCILLATION,
                                                max_linear_velocity=speed))
                 return MoveResult(True, f"contact {f_along:.1f} N", m.t - t0, True, f_along, H)
