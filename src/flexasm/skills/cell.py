@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from flexasm.geometry.se3 import inv  # noqa: F401  (re-exported for the skills)
 from flexasm.motion.ik import ArmInScene
 from flexasm.planning.spec import Product
 from flexasm.robot import scene as S
@@ -27,17 +28,13 @@ TOOLS = ("nut_tool", "screwdriver")
 
 
 def pose(R=None, p=None) -> np.ndarray:
+    """A pose from an optional rotation and an optional translation (identity where left out)."""
     H = np.eye(4)
     if R is not None:
         H[:3, :3] = R
     if p is not None:
         H[:3, 3] = p
     return H
-
-
-def inv(H: np.ndarray) -> np.ndarray:
-    R, p = H[:3, :3], H[:3, 3]
-    return pose(R.T, -R.T @ p)
 
 
 def stored_parts(product: Product, approaches: dict[str, np.ndarray]) -> list[StoredPart]:

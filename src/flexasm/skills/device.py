@@ -27,10 +27,6 @@ def _q(ctx: SkillContext) -> np.ndarray:
     return ctx.q
 
 
-def _tool(ctx: SkillContext) -> str | None:
-    return ctx.tool
-
-
 class MoveFree(CellSkill):
     """A collision-free transfer of the task frame to `H_BT` (lift, free segment, approach)."""
 
