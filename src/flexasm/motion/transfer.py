@@ -248,6 +248,7 @@ def _cartesian(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, H_to: np
     """Joint waypoints (points + 1, n) along the straight TCP line H_from -> H_to (same orientation),
     starting at q_from; each IK seeded from the previous, each joint segment checked penetration-free."""
     qs = [q_from]
+    ik_kw = {k: v for k, v in ik_kw.items() if k not in ("restarts", "rng")}  # a random restart leaves the branch
     for s in np.linspace(0.0, 1.0, points + 1)[1:]:
         H = H_from.copy()
         H[:3, 3] = (1.0 - s) * H_from[:3, 3] + s * H_to[:3, 3]
@@ -281,7 +282,7 @@ def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng
     H_start = arm.fk(q_start)
     H_up = _lifted(H_start, lift)
     H_above = _lifted(H_BT_goal, lift)
-    # The goal's IK seeded from the start; the pose above the goal seeded from the goal's solution.
+    # The goal's IK seeded from the start, then from the given seeds.
     goal = solve_ik(arm, H_BT_goal, q_start, collision_margin=0.0, **ik_kw)
     for seed in goal_seeds:  # e.g. where the validation found the goal: tried when the start's seed fails
         if goal.success:
@@ -290,15 +291,15 @@ def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng
                                                                          if k not in ("restarts", "rng")})
     if not goal.success:
         return _fail(n, PathReason.IK_GOAL, t0, f"goal: {goal.reason} (pos_err {goal.pos_err:.2e} m)")
-    above = solve_ik(arm, H_above, goal.q, **ik_kw)
-    if not above.success:
-        return _fail(n, PathReason.IK_GOAL, t0, f"above the goal: {above.reason} {list(above.contacts[:3])}")
     up, why = _cartesian(arm, q_start, H_start, H_up, cartesian_points, resolution, ik_kw)
     if up is None:
         return _fail(n, PathReason.LIFT, t0, why)
-    down, why = _cartesian(arm, above.q, H_above, H_BT_goal, cartesian_points, resolution, ik_kw)
-    if down is None:
+    # The approach is traced up from the goal's solution and run backwards, so it ends on the goal's branch
+    # (an IK above the goal solved on its own may land on another branch of the redundant arm).
+    rise, why = _cartesian(arm, goal.q, H_BT_goal, H_above, cartesian_points, resolution, ik_kw)
+    if rise is None:
         return _fail(n, PathReason.APPROACH, t0, why)
+    down = rise[::-1]
     free = plan_transfer(arm, up[-1], down[0], rng=rng, time_limit=time_limit, resolution=resolution)
     if not free.success:
         return PathResult(np.zeros((0, n)), False, free.reason, time.perf_counter() - t0,

@@ -91,9 +91,12 @@ def _database(geom: PartGeometry, step: float, finger_width: float,
             C.append(c), A.append(ey), N.append(n), W.append(BRACKET_WIDTH)
         # from outside a foot with the palm leant away from the other foot (and the profile it stands on):
         # the arm's wrist keeps clear of that profile
+        # (the pads' lower tip corner, finger_width / 2 along n and across it from the pad centre, stays
+        # `clearance` above that face)
         for t in np.radians(BRACKET_TILTS_DEG):
-            for c, n in (((0.75 * L, 0.0, h), -(np.cos(t) * ez + np.sin(t) * ex)),
-                         ((h, 0.0, 0.75 * L), -(np.cos(t) * ex + np.sin(t) * ez))):
+            ht = finger_width / 2 * (np.cos(t) + np.sin(t)) + clearance
+            for c, n in (((0.75 * L, 0.0, ht), -(np.cos(t) * ez + np.sin(t) * ex)),
+                         ((ht, 0.0, 0.75 * L), -(np.cos(t) * ex + np.sin(t) * ez))):
                 C.append(c), A.append(ey), N.append(n), W.append(BRACKET_WIDTH)
     elif geom.type == "mesh":
         to_obb = geom.mesh.bounding_box_oriented

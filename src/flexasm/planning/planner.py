@@ -122,7 +122,7 @@ class _Search:
             return None
         D = self.maps.D
         free = np.array(cut.free)
-        order = free[np.argsort(-(D[free] @ self.up))]
+        order = free[np.lexsort((-(D[free] @ self.up), ~self._inside(free)))]
         mv = sorted(cut.moving)
         types = {self.p.parts[i].type for i in mv}
         out = None
@@ -148,6 +148,17 @@ class _Search:
             out = (tool, k, grasp, cost)
         self.joins[cut] = out
         return out
+
+    def _inside(self, free: np.ndarray) -> np.ndarray:
+        """(len(free),) bool: no blocked direction within 1.5 grid steps. A direction on the free set's edge
+        slides the part along a face it touches (a bracket down an upright's side), so the interior ones are
+        tried first, most upright first, and the edge ones after them (an insertion has only those)."""
+        D = self.maps.D
+        blocked = np.setdiff1d(np.arange(len(D)), free)
+        if blocked.size == 0:
+            return np.ones(len(free), dtype=bool)
+        near = np.cos(np.radians(1.5 * self.maps.resolution_deg))
+        return (D[free] @ D[blocked].T).max(axis=1) < near
 
     def best(self, s: frozenset) -> dict:
         """{(first tool, last tool): (cost, cut or None)} of the cheapest trees below s."""
