@@ -21,7 +21,7 @@ def lshape():
 def test_the_first_tasks_are_built_and_the_truth_agrees(lshape):
     """The base located by touch, a slot nut slid into its slot and the upright profile placed: both within
     1 mm of their goal relative to the base, by the ground truth; no task reports a success the truth
-    refutes. (Offsets of seed 2; other seeds fail on the nut's slot entry or a pick, see the next test.)"""
+    refutes (offsets of seed 2)."""
     p, v = lshape
     assert [t["outcome"] for t in v.tasks[:2]] == ["succeeded", "succeeded"]
     r = execute(p, v, CellLayout(), seed=2, max_tasks=2)
@@ -36,15 +36,23 @@ def test_the_first_tasks_are_built_and_the_truth_agrees(lshape):
 
 
 def test_a_failing_task_ends_typed_and_the_truth_is_told(lshape):
-    """Offsets under which the nut does not enter its slot (seed 1): the task ends with a typed outcome naming
-    the skill; nothing is claimed that the truth refutes."""
+    """Offsets of up to 20 mm, four times what the cell is laid out for: the base's touches find no face where
+    they look, or meet it early, the run ends with that typed outcome naming the skill, and no task is run or
+    claimed."""
     p, v = lshape
-    r = execute(p, v, CellLayout(), seed=1, max_tasks=2)
-    assert not r.success and r.failures
+    r = execute(p, v, CellLayout(), seed=1, max_tasks=2, offset_max=0.02)
+    assert not r.success and r.failures and r.tasks == []
     f = r.failures[0]
-    assert f["outcome"] in {"no_progress", "robot_stopped", "no_contact", "unreachable", "grasp_failed"}
-    assert f["skill"] and f["reason"]
+    assert f["task_type"] == "locate_base" and f["outcome"] in {"no_contact", "robot_stopped", "unreachable"}
+    assert f["skill"].startswith("0/LocateByTouch/") and f["reason"]
     assert not r.false_success
+
+
+def test_a_nut_is_not_slid_into_a_profile_that_only_stands(lshape):
+    """The upright of the l-shape stands on the base, loose until its bracket is screwed: the validation refuses
+    to slide its slot nut in there (the search would push it away), and the plan goes back to the planner."""
+    _, v = lshape
+    assert any(w.startswith("precondition_failed") and "P2 is neither in a fixture" in w for w in v.why_excluded)
 
 
 def test_an_invalid_plan_is_not_executed(lshape):

@@ -75,6 +75,37 @@ def test_joint_command_reaches_its_target(product):
     assert np.max(np.abs(ms.q - q_target)) < 1e-3
 
 
+def test_a_transfer_path_is_tracked_within_the_transfer_margin(product):
+    """A joint path at the transfer speed (1 rad/s, 2 rad/s^2), followed as the skills follow it: the TCP stays
+    within the believed scene's transfer margin (10 mm) of the path's point at each time, 4 mm at the median.
+    (A damping on dq alone, against a moving set-point, lags 35 mm behind on this path.)"""
+    from flexasm.motion.transfer import time_parametrize
+    from flexasm.skills import moves
+    from flexasm.skills.cell import TRANSFER_MARGIN
+
+    cell = _cell(product)
+    r, rm = cell.robot, RobotModel.bundled("iiwa14")
+    q0 = r.measure().q.copy()
+    path = np.linspace(q0, q0 + np.array([1.2, 0.5, 0.3, 0.6, 0.4, -0.5, 0.8]), 10)
+    t, Q = time_parametrize(path, moves.TRANSFER_DQ_MAX, moves.TRANSFER_DDQ_MAX)
+    errors, t_start = [], []
+    measure = r.measure
+
+    def watched():
+        m = measure()
+        t_start[:] = t_start or [m.t]  # the path's time starts at follow_joint_path's first measurement
+        s = m.t - t_start[0]
+        if s <= t[-1]:
+            q_ref = Q[min(int(np.searchsorted(t, s)), len(t) - 1)]
+            errors.append(np.linalg.norm(rm.fk(m.q)[:3, 3] - rm.fk(q_ref)[:3, 3]))
+        return m
+
+    r.measure = watched
+    res = moves.follow_joint_path(r, path)
+    assert res.ok, res.reason
+    assert max(errors) < TRANSFER_MARGIN and np.median(errors) < 4e-3, (max(errors), np.median(errors))
+
+
 @pytest.fixture(scope="module")
 def lifted(product):
     """A scripted top-down grasp of P2 from its true pose, lifted 5 cm with its load data set."""

@@ -22,7 +22,7 @@ import yaml
 
 from flexasm.errors import InputFileError, UnknownNameError
 from flexasm.planning.config import GraphSettings, PlanSettings
-from flexasm.planning.disassembly import PlanningInputError, analyse, directions
+from flexasm.planning.disassembly import PlanningInputError, analyse, directions, resolution_deg
 from flexasm.planning.graph import build_graph
 from flexasm.planning.planner import plan
 from flexasm.planning.spec import example_names, load_product
@@ -332,3 +332,35 @@ def test_an_excluded_joining_is_planned_around():
     again = plan(p, exclude=[(s.moving, s.fixed)])
     assert again.feasible
     assert all((set(t.moving), set(t.fixed)) != (set(s.moving), set(s.fixed)) for t in again.steps)
+
+
+def test_a_bracket_comes_in_from_inside_its_free_cone():
+    """The l-shape's bracket could slide straight down the upright's face (that direction grazes it, on the
+    free set's edge); the planner takes the most upright direction inside the free set instead: down and one
+    grid step towards the upright (-x), so that the bracket keeps clear of that face until it lands."""
+    p = load_product("l-shape")
+    s = next(s for s in plan(p).steps if s.moving == ("B1",))
+    d = np.asarray(s.direction)
+    step = math.radians(resolution_deg(PlanSettings().disassembly.grid_per_face))
+    assert d[2] < -math.cos(1.5 * step) and d[0] < -0.2 and abs(d[1]) < 1e-9
+
+
+def test_leant_bracket_grasps_keep_the_fingertips_off_the_face():
+    """A grasp of a bracket's foot leant by 30 or 45 deg: the finger boxes' lowest corner stays the gripper's
+    clearance above the face the foot lies on (the foot's underside, z = 0 in the bracket's frame)."""
+    from flexasm.planning.config import GripperSettings
+    from flexasm.planning.grasps import finger_boxes, part_grasps
+    from flexasm.planning.kit import BRACKET_LEG
+
+    p = load_product("l-shape")
+    i = p.names.index("B1")
+    part = p.parts[i]
+    g = GripperSettings()
+    R, o = part.H_WP[:3, :3], part.H_WP[:3, 3]
+    leant = [gr for gr in part_grasps(i, part, g) if 0.05 < abs((R.T @ gr.n)[0]) < 0.95]
+    assert len(leant) == 4
+    for gr in leant:
+        corners = (finger_boxes(gr, g)[:2].reshape(-1, 3) - o) @ R  # the two fingers, bracket frame
+        foot_x = (R.T @ (gr.c - o))[0] > BRACKET_LEG / 2  # the foot along x: its face is z = 0
+        low = corners[:, 2].min() if foot_x else corners[:, 0].min()
+        assert low >= g.clearance_mm * 1e-3 - 1e-9, (gr.n, low)

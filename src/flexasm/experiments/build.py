@@ -93,7 +93,8 @@ def execute(product: Product, validation: Validation, layout: CellLayout, *, see
                     H_B_product=cell.H_BW)
     robot = sim.robot
     ctx = SkillContext(world=cell.initial_world(), cell=cell, robot=robot, store=store, run_id=run_id,
-                       rng=np.random.default_rng(seed + 1), on_event=on_event, q_hints=dict(validation.q_hints))
+                       rng=np.random.default_rng(seed + 1), on_event=on_event, q_hints=dict(validation.q_hints),
+                       finger_width=robot.gripper.width)
     t_robot0 = robot.measure().t
     rows, failures = [], []
     base = product.parts[product.base].name

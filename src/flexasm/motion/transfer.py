@@ -5,8 +5,9 @@
 * `time_parametrize`: a synchronised trapezoidal profile per segment (all joints start and stop
   together, at rest at every waypoint), so the timed path passes every waypoint and stays on the
   straight segments that were checked.
-* `transfer_via`: lift by `lift` along +z of `B`, a free segment, and the approach from `lift` above the
-  goal; the Cartesian segments are IK at a few points, each joint segment checked.
+* `transfer_via`: lift by `lift` along +z of `B` (or by a multiple of it where the arm is not yet clear),
+  a free segment, and the approach from as high above the goal; the Cartesian segments are IK at a few
+  points, each joint segment checked.
 
 Repeatability with OMPL: OMPL draws from per-object generators whose seeds come from one process-wide
 seed generator. `ompl.util.RNG.setSeed` fixes that generator's first seed once per process (this module
@@ -263,13 +264,33 @@ def _cartesian(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, H_to: np
     return np.stack(qs), ""
 
 
+LIFT_STEPS = 4  # a lift or approach line grows to this many times `lift` until its upper end is clear
+
+
+def _rise(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, lift: float, points: int, resolution: float,
+          ik_kw: dict) -> tuple[np.ndarray | None, str]:
+    """The straight line up from H_from by `lift`, or by a multiple of it up to LIFT_STEPS where the upper
+    end is still within the arm's margin of something (beside an upright profile, say): the free segment
+    starts only where the margin holds."""
+    why = ""
+    for k in range(1, LIFT_STEPS + 1):
+        qs, why = _cartesian(arm, q_from, H_from, _lifted(H_from, k * lift), points * k, resolution, ik_kw)
+        if qs is None:
+            return None, why
+        problem = _endpoint_problem(arm, qs[-1], None)
+        if not problem:
+            return qs, ""
+        why = f"{k * lift:.2f} m up still {problem}"
+    return None, why
+
+
 def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng: np.random.Generator,
                  time_limit: float = 2.0, resolution: float = 0.01, cartesian_points: int = 5,
                  ik_kw: dict | None = None, goal_seeds=()) -> PathResult:
     """The pick-place transfer from q_start to the TCP pose H_BT_goal: lift, free segment, approach.
 
     lift: m along +z of B, from the start pose up and from above the goal down.
-    goal_seeds: further IK seeds for the goal, tried in order when the start's seed (and its restarts) fail.
+    goal_seeds: IK seeds for the goal, tried in order before the start's seed (and its restarts).
     The lift and approach are straight TCP lines (IK at `cartesian_points` points each, orientation held)
     checked for penetration only (the gripper starts and ends near surfaces); the free segment keeps the
     arm's margin. Returns the whole joint path; `stages` gives each stage's index range in it.
@@ -280,23 +301,24 @@ def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng
     H_BT_goal = np.asarray(H_BT_goal, dtype=float)
     n = arm.n
     H_start = arm.fk(q_start)
-    H_up = _lifted(H_start, lift)
-    H_above = _lifted(H_BT_goal, lift)
-    # The goal's IK seeded from the start, then from the given seeds.
-    goal = solve_ik(arm, H_BT_goal, q_start, collision_margin=0.0, **ik_kw)
-    for seed in goal_seeds:  # e.g. where the validation found the goal: tried when the start's seed fails
+    # The goal's IK seeded from the given seeds first (where the validation found the goal: the branch its
+    # straight motions were checked on), then from the start with the random restarts.
+    once = {k: v for k, v in ik_kw.items() if k not in ("restarts", "rng")}
+    goal = None
+    for seed in goal_seeds:
+        goal = solve_ik(arm, H_BT_goal, seed, collision_margin=0.0, **once)
         if goal.success:
             break
-        goal = solve_ik(arm, H_BT_goal, seed, collision_margin=0.0, **{k: v for k, v in ik_kw.items()
-                                                                         if k not in ("restarts", "rng")})
+    if goal is None or not goal.success:
+        goal = solve_ik(arm, H_BT_goal, q_start, collision_margin=0.0, **ik_kw)
     if not goal.success:
         return _fail(n, PathReason.IK_GOAL, t0, f"goal: {goal.reason} (pos_err {goal.pos_err:.2e} m)")
-    up, why = _cartesian(arm, q_start, H_start, H_up, cartesian_points, resolution, ik_kw)
+    up, why = _rise(arm, q_start, H_start, lift, cartesian_points, resolution, ik_kw)
     if up is None:
         return _fail(n, PathReason.LIFT, t0, why)
     # The approach is traced up from the goal's solution and run backwards, so it ends on the goal's branch
     # (an IK above the goal solved on its own may land on another branch of the redundant arm).
-    rise, why = _cartesian(arm, goal.q, H_BT_goal, H_above, cartesian_points, resolution, ik_kw)
+    rise, why = _rise(arm, goal.q, H_BT_goal, lift, cartesian_points, resolution, ik_kw)
     if rise is None:
         return _fail(n, PathReason.APPROACH, t0, why)
     down = rise[::-1]

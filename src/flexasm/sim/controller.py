@@ -188,14 +188,21 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
+# s: the set-point velocity the damping refers to is low-passed over about one command period (33 Hz), so
+# that the set-point's chase of each new command (at up to max_velocity) does not reach the torques as a spike
+SETPOINT_VELOCITY_TAU = 0.01
+
+
 class JointImpedanceController:
     """Joint impedance control of the arm's dofs (a `JointCommand`):
 
-        tau = K (q_sp - q) - D dq + tau_bias,   D_i = 2 zeta sqrt(K_i M_ii)
+        tau = K (q_sp - q) + D (dq_sp - dq) + tau_bias,   D_i = 2 zeta sqrt(K_i M_ii)
 
     with the set-point `q_sp` moving towards the command's `q` at no more than its `max_velocity` on any
-    joint (all joints arriving together), `M_ii` the joint-space inertia's diagonal and `tau_bias` the
-    simulator's gravity and Coriolis torques (the arm's own dynamics model)."""
+    joint (all joints arriving together), `dq_sp` its velocity, low-passed (the damping acts on the tracking
+    error: on dq alone it lags a moving set-point by 2 zeta sqrt(M_ii / K_i) dq, centimetres at the TCP),
+    `M_ii` the joint-space inertia's diagonal and `tau_bias` the simulator's gravity and Coriolis torques
+    (the arm's own dynamics model)."""
 
     def __init__(self, model: mujoco.MjModel, dof_ids: np.ndarray, qpos_ids: np.ndarray,
                  inertia_update_every: int = 10):
@@ -204,6 +211,7 @@ class JointImpedanceController:
         self.qpos = np.asarray(qpos_ids)
         self.cmd = None
         self.q_sp: np.ndarray | None = None
+        self.dq_sp: np.ndarray | None = None  # the set-point's velocity, low-passed
         self.frozen = False
         self._every = inertia_update_every
         self._steps = 0
@@ -217,6 +225,7 @@ class JointImpedanceController:
     def reset(self, q: np.ndarray) -> None:
         """Start the set-point at `q` (the present joints), as on taking over from another controller."""
         self.q_sp = np.array(q, dtype=float)
+        self.dq_sp = None
 
     def hold(self, q: np.ndarray) -> None:
         """Stop the motion: the set-point stays at `q`."""
@@ -237,10 +246,14 @@ class JointImpedanceController:
         cmd = self.cmd
         if cmd is None:
             return d.qfrc_bias[dofs].copy()
+        dq_sp = np.zeros(len(dofs))
         if not self.frozen:
             step = cmd.q - self.q_sp
             s = max(np.max(np.abs(step)) / (cmd.max_velocity * m.opt.timestep), 1.0)
+            dq_sp = step / s / m.opt.timestep
             self.q_sp = self.q_sp + step / s
+        a = m.opt.timestep / (SETPOINT_VELOCITY_TAU + m.opt.timestep)
+        self.dq_sp = dq_sp if self.dq_sp is None else self.dq_sp + a * (dq_sp - self.dq_sp)
         k = np.asarray(cmd.stiffness, dtype=float)
         damping = 2.0 * cmd.damping_ratio * np.sqrt(k * self._M_diag)
-        return k * (self.q_sp - q) - damping * dq + d.qfrc_bias[dofs]
+        return k * (self.q_sp - q) + damping * (self.dq_sp - dq) + d.qfrc_bias[dofs]

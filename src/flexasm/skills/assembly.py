@@ -19,7 +19,8 @@ from flexasm.robot import scene as S
 from flexasm.skills import moves
 from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import inv, pose
-from flexasm.skills.device import Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool
+from flexasm.skills.device import (Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool,
+                                   LIMIT_MARGIN, link_contacts)
 from flexasm.skills.engine import CellSkill, SkillContext, SkillSequence
 from flexasm.world.state import ObjectState, WorldStateError
 
@@ -109,16 +110,15 @@ def _rot_z(a: float) -> np.ndarray:
     return pose(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
 
 
-LIMIT_MARGIN = 0.15  # rad, a target whose joints come this near a limit is taken only when no other is found
 
 
 def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
     """Of equivalent task-frame targets, the one whose inverse kinematics (believed scene, seeded from the
-    current joints) lands nearest the current joints and clear of the joint limits; the first if none is
-    reachable (the motion skill then says why)."""
+    current joints) keeps the arm's links clear of the parts, lands clear of the joint limits and nearest the
+    current joints; the first if none is reachable (the motion skill then says why)."""
     if len(cands) == 1:
         return cands[0]
-    arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
+    arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
     q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
     best, cost = cands[0], np.inf
     for H in cands:
@@ -126,7 +126,7 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
         if not r.success:
             continue
         near_limit = np.any((r.q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - r.q < LIMIT_MARGIN))
-        c = float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0)
+        c = float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0) + (200.0 if link_contacts(arm, r.q) else 0.0)
         if c < cost:
             best, cost = H, c
     return best
@@ -263,7 +263,8 @@ class PickUpGroupFromStorage(SkillSequence):
         up = np.array([0.0, 0.0, LIFT])
         H_AP = ctx.cell.H_A_tcp @ inv(inv(o.H_WO) @ H_BT)
         return [Release(min(g.width + OPEN_MARGIN, 0.11)), MoveFree(_shift(H_BT, up), what=f"above {part}"),
-                       MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"), Grip(max(g.width - 0.01, 0.0)),
+                       MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"),
+                       Grip(max(g.width - 0.01, 0.0), opening=g.width),
                        Take(o.id, "gripper", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
 
 
@@ -375,6 +376,14 @@ class PlaceSlotNutIntoProfile(StepSkill):
 
     name = "PlaceSlotNutIntoProfile"
 
+    def check(self, ctx):
+        # the slot entry's search pushes across and along the slot (Publication 4's oscillation, a jam force):
+        # a profile that only stands on another slides away under it
+        conn = next(c for c in ctx.cell.product.connections if c.nut == self.step.moving[0])
+        if not _in_fixture(ctx, [conn.profile]):
+            return (f"{conn.profile} is neither in a fixture nor joined to the part there: the slot entry would "
+                    "push it away (its nut goes in first, in the nut fixture, Publication 1 Fig. 11)")
+        return None
 
     def children(self, ctx, mode):
         nut = self.step.moving[0]

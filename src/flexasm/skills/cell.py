@@ -25,6 +25,9 @@ from flexasm.world.cell import CellLayout, StoredPart, fixture_pose, storage_pos
 from flexasm.world.state import ObjectState, WorldState
 
 TOOLS = ("nut_tool", "screwdriver")
+# m, what a transfer keeps from everything: the joint impedance's tracking error at 1 rad/s reaches 9 mm at
+# the TCP (median 3 mm) on the iiwa in the build cell (tests/test_build_cell.py)
+TRANSFER_MARGIN = 0.010
 
 
 def pose(R=None, p=None) -> np.ndarray:
@@ -151,12 +154,15 @@ class CellModel:
         return w
 
     # ------------------------------------------------------------------ the believed scene
-    def arm_scene(self, world: WorldState, tool: str | None, in_hand: dict[str, np.ndarray]) -> ArmInScene:
+    def arm_scene(self, world: WorldState, tool: str | None, in_hand: dict[str, np.ndarray],
+                  finger_width: float | None = None) -> ArmInScene:
         """The arm in the cell as believed: parts at their world-state poses, the carried ones (`in_hand`:
-        object id -> H_AP, its pose in the flange) on the gripper, the mounted tool on the coupling; the task
-        site is the TCP or the tool's tip."""
-        key = (tool, tuple(sorted(in_hand)), tuple((o.id, o.state.value, tuple(np.round(o.H_WO[:3, 3], 4)))
-                                                   for o in world.objects.values() if o.type != "tool"))
+        object id -> H_AP, its pose in the flange) on the gripper, the mounted tool on the coupling, the
+        fingers at `finger_width` (m; None: fully open); the task site is the TCP or the tool's tip."""
+        width = S.WSG_STROKE if finger_width is None else float(np.clip(finger_width, 0.0, S.WSG_STROKE))
+        key = (tool, round(width, 4), tuple(sorted(in_hand)),
+               tuple((o.id, o.state.value, tuple(np.round(o.H_WO[:3, 3], 4)))
+                     for o in world.objects.values() if o.type != "tool"))
         if key in self._scenes:
             return self._scenes[key]
         objects = []
@@ -178,10 +184,10 @@ class CellModel:
                                  pos=H_AP[:3, :3] @ c + H_AP[:3, 3], quat=S.quat(H_AP[:3, :3]), size=h,
                                  contype=S.PART, conaffinity=S.ENV | S.PART, density=0.0)
         model = spec.compile()
-        arm = ArmInScene(model, self.joint_names, "tcp" if tool is None else f"{tool}/tip")
+        arm = ArmInScene(model, self.joint_names, "tcp" if tool is None else f"{tool}/tip", margin=TRANSFER_MARGIN)
         rest = arm.qpos_full(np.zeros(len(self.joint_names)))
         for f in ("finger_left", "finger_right"):
-            rest[model.jnt_qposadr[model.joint(f).id]] = S.WSG_STROKE / 2
+            rest[model.jnt_qposadr[model.joint(f).id]] = width / 2
         arm.set_rest(rest)
         self._scenes = {key: arm}  # one scene at a time: the world changes with every skill
         return arm

@@ -12,12 +12,25 @@ import numpy as np
 
 from flexasm.motion.ik import solve_ik
 from flexasm.motion.transfer import time_parametrize, transfer_via
+from flexasm.robot.scene import ARM_PREFIX
 from flexasm.skills import moves
 from flexasm.skills.base import SkillMode, SkillOutcome, SkillResult
 from flexasm.skills.engine import CellSkill, SkillContext
 
 GRIP_FORCE = 40.0  # N, half the WSG 50's 80 N: holds the kit's parts (< 0.5 kg) with friction 1 (x4 margin)
 GRIPPER_S = 0.6  # s, a grip or release (WSG 50: 110 mm stroke at 420 mm/s, plus the settling)
+
+
+# m: in straight motions the gripper, the tool and the carried part may touch (they are meant to), the arm's
+# links keep this from everything: straight motions run at <= 0.1 m/s, where the Cartesian impedance tracks
+# within about a millimetre (transfers, faster, keep the planner's 5 mm)
+LINK_CLEARANCE = 0.002
+LIMIT_MARGIN = 0.15  # rad, a target this near a joint limit is taken only when no other is found
+
+
+def link_contacts(arm, q) -> list:
+    """The believed scene's contacts within LINK_CLEARANCE that involve an arm link."""
+    return [c for c in arm.contacts(q, LINK_CLEARANCE) if c[0].startswith(ARM_PREFIX) or c[1].startswith(ARM_PREFIX)]
 
 
 def _q(ctx: SkillContext) -> np.ndarray:
@@ -39,9 +52,10 @@ class MoveFree(CellSkill):
         return {"H_BT": np.round(self.H_BT, 5).tolist(), "lift_m": self.lift, "to": self.what}
 
     def _plan(self, ctx: SkillContext, q0: np.ndarray, path: str):
-        arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
+        arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
         hint = ctx.q_hints.get(path)  # where the validation reached this target
-        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw={"restarts": 40, "rng": ctx.rng},
+        ik_kw = {"restarts": 40, "rng": ctx.rng}
+        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw=ik_kw,
                             goal_seeds=() if hint is None else (hint,))
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
@@ -86,7 +100,7 @@ class MoveLinear(CellSkill):
                 "contact": self.contact, "to": self.what}
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
-        arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand)
+        arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
         H0 = arm.fk(ctx.q)
         qs = [ctx.q]
         dist = float(np.linalg.norm(self.H_BT_check[:3, 3] - H0[:3, 3]))
@@ -94,11 +108,13 @@ class MoveLinear(CellSkill):
             H = self.H_BT_check.copy()
             H[:3, 3] = (1 - s) * H0[:3, 3] + s * self.H_BT_check[:3, 3]
             r = solve_ik(arm, H, qs[-1], collision_margin=0.0)
-            if not r.success or np.max(np.abs(r.q - qs[-1])) > 0.5:
-                why = f"{r.reason}" if not r.success else "the IK branch jumps"
+            near = link_contacts(arm, r.q) if r.success else []
+            if not r.success or near or np.max(np.abs(r.q - qs[-1])) > 0.5:
+                why = (f"{r.reason} {list(r.contacts[:2])}" if not r.success else
+                       f"an arm link within {LINK_CLEARANCE * 1e3:.0f} mm {near[:2]}" if near else
+                       "the IK branch jumps")
                 return self._result(SkillMode.SIMULATE, SkillOutcome.UNREACHABLE,
-                                    f"straight motion to {self.what or 'the target'} at {s:.2f}: {why} "
-                                    f"{list(r.contacts[:2])}"[:300], 0.0)
+                                    f"straight motion to {self.what or 'the target'} at {s:.2f}: {why}"[:300], 0.0)
             qs.append(r.q)
         ctx.q = qs[-1]
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "reachable", dist / self.speed + 0.3)
@@ -124,8 +140,10 @@ class Grip(CellSkill):
 
     name = "Grip"
 
-    def __init__(self, width: float, force: float = GRIP_FORCE):
+    def __init__(self, width: float, force: float = GRIP_FORCE, opening: float | None = None):
+        """opening: m, where the fingers are expected to stop (the part's width; default `width`)."""
         self.width, self.force = width, force
+        self.opening = width if opening is None else opening
 
     def params(self) -> dict:
         return {"width_m": self.width, "force_N": self.force}
@@ -134,12 +152,13 @@ class Grip(CellSkill):
         return GRIPPER_S
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
+        ctx.finger_width = self.opening
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "gripper command", GRIPPER_S)
 
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
         ctx.robot.gripper.grip(self.width, self.force)
         dt = moves.wait_gripper(ctx.robot)
-        w = ctx.robot.gripper.width
+        w = ctx.finger_width = ctx.robot.gripper.width
         if not ctx.robot.gripper.grasped:
             return self._result(SkillMode.EXECUTE, SkillOutcome.GRASP_FAILED,
                                 f"the fingers closed to {w * 1e3:.1f} mm on nothing", dt, {"width_m": w})
@@ -160,11 +179,13 @@ class Release(CellSkill):
         return GRIPPER_S
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
+        ctx.finger_width = self.width
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "gripper command", GRIPPER_S)
 
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
         ctx.robot.gripper.release(self.width)
         dt = moves.wait_gripper(ctx.robot)
+        ctx.finger_width = ctx.robot.gripper.width
         return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED,
                             f"open at {ctx.robot.gripper.width * 1e3:.1f} mm", dt)
 

@@ -48,6 +48,7 @@ class SkillContext:
     q: Any = None  # (n,) rad: the joints at the last planned motion's end (simulate mode)
     tool: str | None = None  # the tool coupled at the flange
     in_hand: dict = field(default_factory=dict)  # object id -> H_AP, its believed pose in the flange
+    finger_width: float | None = None  # m, the gripper's opening as last commanded or measured; None: fully open
     last_H_BT: Any = None  # the task frame where the last straight motion ended (execute mode)
     q_hints: dict = field(default_factory=dict)  # skill path -> joints the validation reached its target with
 

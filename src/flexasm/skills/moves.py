@@ -58,19 +58,24 @@ def _stopped(robot) -> str | None:
 
 def follow_joint_path(robot, path: np.ndarray, *, dq_max: float = TRANSFER_DQ_MAX,
                       ddq_max: float = TRANSFER_DDQ_MAX) -> MoveResult:
-    """Follow the joint waypoints (k, n) on their synchronised trapezoid timing."""
+    """Follow the joint waypoints (k, n) on their synchronised trapezoid timing.
+
+    Each command is the path's point one measurement period ahead, so that the robot's set-point moves on
+    between commands instead of waiting at the present point (half the tracking error at the TCP)."""
     m = robot.measure()
-    t0 = m.t
+    t0 = t_prev = m.t
     t, Q = time_parametrize(path, dq_max, ddq_max)
     n = Q.shape[1]
     stiff = (1500.0,) * 4 + (500.0,) * (n - 4) if n > 4 else (1500.0,) * n
+    period = 0.0
     while True:
         why = _stopped(robot)
         if why:
             return MoveResult(False, why, m.t - t0)
         s = m.t - t0
-        i = min(int(np.searchsorted(t, s)), len(t) - 1)
-        robot.command(JointCommand(Q[i], stiffness=stiff, max_velocity=3.0 * dq_max))
+        period, t_prev = (m.t - t_prev if m.t > t_prev else period), m.t
+        i = min(int(np.searchsorted(t, s + period)), len(t) - 1)
+        robot.command(JointCommand(Q[i], stiffness=stiff, max_velocity=1.5 * dq_max))
         if s > t[-1] and np.max(np.abs(m.q - Q[-1])) < JOINT_TOL:
             return MoveResult(True, "reached", m.t - t0)
         if s > t[-1] + SETTLE_S:
