@@ -108,6 +108,8 @@ class BuildCell:
                 r = min(offset, (layout.screw_hole_side - kit.SCREW_SHANK_SIDE) / 2)
             elif p.type == "slot_nut":  # in the tray's pocket: within its clearance
                 r = min(offset, layout.nut_pocket_clearance)
+            elif p.type == "angle_bracket":  # in its nest: within its clearance
+                r = min(offset, layout.bracket_nest_clearance)
             else:
                 r = offset
             dx, dy = rng.uniform(-r, r, 2)
@@ -268,7 +270,7 @@ class BuildCell:
         parts = {p.name: p for p in self.product.parts}
         goal = se3.inv(parts[c.nut].H_WP) @ parts[c.screw].H_WP
         actual = se3.inv(self.true_pose(c.nut)) @ self.true_pose(c.screw)
-        lateral = float(np.linalg.norm(actual[:2, 3] - goal[:2, 3]))
+        lateral = float(np.max(np.abs(actual[:2, 3] - goal[:2, 3])))  # the square hole's play, per side
         axial = abs(float(actual[2, 3] - goal[2, 3]))
         angle = float(np.arccos(np.clip(actual[:3, 2] @ goal[:3, 2], -1.0, 1.0)))
         return (lateral <= DRIVE_LATERAL_TOL and axial <= DRIVE_AXIAL_TOL and angle <= DRIVE_ANGLE_TOL

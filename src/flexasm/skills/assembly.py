@@ -112,6 +112,9 @@ def _rot_z(a: float) -> np.ndarray:
 
 
 
+HINT_SEEDS = 24  # the validation's latest transfer targets tried as IK seeds by _best_of
+
+
 def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
     """Of equivalent task-frame targets, the one whose inverse kinematics (believed scene, seeded from the
     current joints) keeps the arm's links clear of the parts, lands clear of the joint limits and nearest the
@@ -120,9 +123,17 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
         return cands[0]
     arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
     q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
+    # seeds: the present joints, then where the validation reached its targets (near ones reach near targets:
+    # a target at the edge of the workspace is found from there when random restarts miss it)
+    seeds = [q0] + list(ctx.q_hints.values())[-HINT_SEEDS:]
     best, cost = cands[0], np.inf
     for H in cands:
-        r = solve_ik(arm, H, q0, collision_margin=0.0, restarts=4, rng=ctx.rng)
+        for seed in seeds:
+            r = solve_ik(arm, H, seed, collision_margin=0.0)
+            if r.success:
+                break
+        else:
+            r = solve_ik(arm, H, q0, collision_margin=0.0, restarts=4, rng=ctx.rng)
         if not r.success:
             continue
         near_limit = np.any((r.q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - r.q < LIMIT_MARGIN))
@@ -482,8 +493,61 @@ class DriveScrew(StepSkill):
         return [MoveFree(_shift(H_BT, -d * (0.016 + APPROACH)), what=f"{screw} before its hole"),
                 MoveLinear(_shift(H_BT, d * 0.002), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE * 2,
                            stiffness=moves.SOFT, H_BT_check=_shift(H_BT, -d * SHORT), what=f"{screw} into its hole"),
-                Tighten(), Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=into),
+                SeatScrew(H_BT, d), Tighten(), Magnet(False), Leave(o.id, ObjectState.JOINED, H_BT, join_to=into),
                 _JoinGroups(conn), MoveLinear(_shift(H_BT, -d * APPROACH), what="the bit out")]
+
+
+class SeatScrew(CellSkill):
+    """Where the screw's tip stands on its nut instead of in the nut's hole (the nut's hole has 0.3 mm of
+    clearance around the shank; the nut lies up to its slot's play and its localisation off), search across
+    the screw axis: lift the tip clear of the nut, shift, push in guarded; seated when the push gets within
+    SEATED of the seat. Nothing to do when the first push seated it."""
+
+    name = "SeatScrew"
+    level = "device"
+    STEP = 0.2e-3  # m, below the 0.3 mm the nut's square hole leaves the shank on each side
+    RINGS = 4  # out to 0.8 mm: the nut's pick and slide and the screw's pick together
+    SEATED = 1.0e-3  # m, a push that ends this near the seat has the screw in the nut
+    CLEAR = 1.5e-3  # m, the tip lifted this far above where it stood
+
+    def __init__(self, H_BT: np.ndarray, d: np.ndarray):
+        self.H, self.d = H_BT, d
+
+    def _offsets(self):
+        g = [(i * self.STEP, j * self.STEP) for i in range(-self.RINGS, self.RINGS + 1)
+             for j in range(-self.RINGS, self.RINGS + 1)]
+        return sorted(g, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+
+    def simulate(self, ctx, path):
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "seated", 0.5)
+
+    def execute(self, ctx, path):
+        H_AT, model = ctx.cell.H_A_task(ctx.tool), ctx.cell.robot_model
+        H_now = ctx.last_H_BT if ctx.last_H_BT is not None else model.fk(ctx.robot.measure().q, H_AF=H_AT)
+        short = float((self.H[:3, 3] - H_now[:3, 3]) @ self.d)
+        if short <= self.SEATED:
+            return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED, f"seated ({short * 1e3:.1f} mm)", 0.0)
+        x, y = self.H[:3, 0], self.H[:3, 1]  # across the screw axis (the tip's z)
+        above = _shift(self.H, -self.d * (short + self.CLEAR))
+        total = 0.0
+        for k, (dx, dy) in enumerate(self._offsets()):
+            start = _shift(above, dx * x + dy * y)
+            m = moves.move_linear(ctx.robot, model, H_AT, start, speed=moves.CONTACT_SPEED, stiffness=moves.SOFT)
+            total += m.duration_s
+            m = moves.move_linear(ctx.robot, model, H_AT, _shift(self.H, dx * x + dy * y + self.d * 0.002),
+                                  speed=moves.CONTACT_SPEED, stiffness=moves.SOFT, guard_force=GUARD_FORCE * 2)
+            total += m.duration_s
+            if not m.ok:
+                ctx.robot.reset_status()
+                continue
+            left = float((self.H[:3, 3] - m.H_BT[:3, 3]) @ self.d)
+            if left <= self.SEATED:
+                ctx.last_H_BT = m.H_BT
+                return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED,
+                                    f"seated at try {k + 1} ({dx * 1e3:+.1f}, {dy * 1e3:+.1f} mm)", total)
+        return self._result(SkillMode.EXECUTE, SkillOutcome.NO_PROGRESS,
+                            f"the screw stayed {short * 1e3:.1f} mm above its seat in {len(self._offsets())} tries",
+                            total)
 
 
 class _JoinGroups(CellSkill):

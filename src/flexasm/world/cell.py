@@ -85,6 +85,10 @@ class CellLayout:
     nut_tray_grid: tuple[int, int] = (8, 2)  # columns, rows
     nut_tray_pitch: float = 0.03  # m, slot to slot (16 x 15 mm nuts, 14 mm between them)
     nut_pocket_clearance: float = 0.5e-3  # m, a nut lies in a pocket 1 mm longer and wider than itself, modelled
+    # m, a bracket lies in a nest of the storage tray 1 mm longer and wider than itself, modelled like the nut
+    # tray's pockets: a finger grasp centres a part across the fingers only, and a bracket's grasp along its
+    # foot takes it wherever it lies there (profiles, held across their length, lie free within offset_max)
+    bracket_nest_clearance: float = 0.5e-3
     # offsets of the parts in storage and of the base part in the fixture (simulation only): issue 37 goals
     offset_max: float = 5e-3  # m, uniform in x and y
     yaw_max: float = float(np.deg2rad(1.0))  # rad, uniform about z
