@@ -301,7 +301,7 @@ class IkResult:
 def solve_ik(arm: ArmInScene, H_BT: np.ndarray, q_seed: np.ndarray, *, pos_tol: float = 1e-4,
              rot_tol: float = 1e-3, max_iters: int = 200, posture_weight: float = 1e-2,
              collision_margin: float | None = None, restarts: int = 0,
-             rng: np.random.Generator | None = None, limit_margin: float = 0.0) -> IkResult:
+             rng: np.random.Generator | None = None) -> IkResult:
     """Joints q with fk(q) = H_BT within (pos_tol m, rot_tol rad), near q_seed, in limits, collision-free.
 
     Each iteration is one mink QP step (`dt` = 1 s, so a task gain of 1 is a full Gauss-Newton step). The
@@ -312,27 +312,17 @@ def solve_ik(arm: ArmInScene, H_BT: np.ndarray, q_seed: np.ndarray, *, pos_tol: 
     `restarts`: further tries from seeds drawn uniformly within the limits by `rng` when a try does not
     succeed (a local minimum at a joint limit, a colliding branch); the first success is returned, else
     the last try's result.
-    `limit_margin`: rad; a solution this near a joint limit is kept only when no try finds one clear of
-    the limits (the motions that follow, straight lines under impedance, would run into the limit).
     """
     if restarts < 0 or (restarts > 0 and rng is None):
         raise ConfigError("restarts", restarts, "must be >= 0, and > 0 only with an rng")
-    def near_limit(r: IkResult) -> bool:
-        return bool(np.any((r.q - arm.q_min < limit_margin) | (arm.q_max - r.q < limit_margin)))
-
     r = _solve_ik_once(arm, H_BT, q_seed, pos_tol, rot_tol, max_iters, posture_weight, collision_margin)
     lo = np.where(np.isfinite(arm.q_min), arm.q_min, -np.pi)
     hi = np.where(np.isfinite(arm.q_max), arm.q_max, np.pi)
-    fallback = None
     for _ in range(restarts):
-        if r.success and not near_limit(r):
+        if r.success:
             break
-        if r.success and fallback is None:
-            fallback = r
         r = _solve_ik_once(arm, H_BT, rng.uniform(lo, hi), pos_tol, rot_tol, max_iters, posture_weight,
                            collision_margin)
-    if fallback is not None and not (r.success and not near_limit(r)):
-        return fallback
     return r
 
 

@@ -20,7 +20,7 @@ from flexasm.skills import moves
 from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import inv, pose
 from flexasm.skills.device import (Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool,
-                                   LIMIT_MARGIN, link_contacts)
+                                   link_contacts)
 from flexasm.skills.engine import CellSkill, SkillContext, SkillSequence
 from flexasm.world.state import ObjectState, WorldStateError
 
@@ -112,6 +112,7 @@ def _rot_z(a: float) -> np.ndarray:
 
 
 
+LIMIT_MARGIN = 0.15  # rad, a target whose joints come this near a limit is taken only when no other is found
 HINT_SEEDS = 24  # the validation's latest transfer targets tried as IK seeds by _best_of
 
 

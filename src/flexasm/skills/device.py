@@ -25,7 +25,6 @@ GRIPPER_S = 0.6  # s, a grip or release (WSG 50: 110 mm stroke at 420 mm/s, plus
 # links keep this from everything: straight motions run at <= 0.1 m/s, where the Cartesian impedance tracks
 # within about a millimetre (transfers, faster, keep the planner's 5 mm)
 LINK_CLEARANCE = 0.002
-LIMIT_MARGIN = 0.15  # rad, a target this near a joint limit is taken only when no other is found
 
 
 def link_contacts(arm, q) -> list:
