@@ -34,7 +34,9 @@ from flexasm.world.cell import (TOOL_NAMES, CellLayout, StoredPart, apply_offset
 START_WIDTH = 0.08  # m, the gripper's opening at the start
 # A screw is driven when it sits in its nut's hole within the clearance (8.4 mm hole, 7.8 mm shank) and is
 # seated: axial within 1 mm of its goal, its axis within 2 deg of the nut's.
-DRIVE_LATERAL_TOL = (kit.NUT_HOLE - kit.SCREW_SHANK_SIDE) / 2  # m
+# m: the hole's play a side, and the depth MuJoCo's soft contact lets a shank pressed against the hole's wall
+# sink into it (a shank down in the hole, 0.1 mm from its seat, read 0.30x mm)
+DRIVE_LATERAL_TOL = (kit.NUT_HOLE - kit.SCREW_SHANK_SIDE) / 2 + 0.05e-3
 DRIVE_AXIAL_TOL = 1.0e-3  # m
 DRIVE_ANGLE_TOL = np.deg2rad(2.0)  # rad
 # A slot nut is inside a slot when its top face lies between the profile's core and the lips' underside

@@ -508,7 +508,7 @@ class SeatScrew(CellSkill):
     level = "device"
     STEP = 0.2e-3  # m, below the 0.3 mm the nut's square hole leaves the shank on each side
     RINGS = 4  # out to 0.8 mm: the nut's pick and slide and the screw's pick together
-    SEATED = 1.0e-3  # m, a push that ends this near the seat has the screw in the nut
+    SEATED = 0.5e-3  # m, a push that ends this near the seat has the screw in the nut (half the drive's 1 mm)
     CLEAR = 1.5e-3  # m, the tip lifted this far above where it stood
 
     def __init__(self, H_BT: np.ndarray, d: np.ndarray):
