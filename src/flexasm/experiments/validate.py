@@ -79,52 +79,43 @@ def _try(product: Product, steps, layout: CellLayout, yaw: float, seed: int,
     return rows, None
 
 
-def _with(grasps_refused: list, v: Validation) -> Validation:
-    v.grasps_refused = grasps_refused
-    return v
-
-
 def validate(product: Product, layout: CellLayout = CellLayout(), *, max_replans: int = 8, seed: int = 0,
              exclude=()) -> Validation:
     t0 = time.perf_counter()
     excluded = [(sorted(m), sorted(f)) for m, f in exclude]
-    last_rows: list[dict] = []
-    last_steps: list = []
-    last_yaw = None
-    last_hints: dict = {}
+    why: list[str] = ["given"] * len(excluded)
     refused_grasps: list = []
     grasps_refused: list[dict] = []
-    why: list[str] = ["given"] * len(excluded)
+    last = ([], None, [], {})  # the furthest-reaching try so far: rows, fixture turn, steps, hints
+
+    def result(valid: bool, attempt: int, reason: str) -> Validation:
+        rows, yaw, steps, hints = last
+        return Validation(product.name, valid, attempt, yaw, rows, excluded, reason, time.perf_counter() - t0, why,
+                          steps, hints, grasps_refused)
+
     for attempt in range(max_replans + 1):
         r = plan(product, exclude=excluded, exclude_grasps=refused_grasps)
         if not r.feasible:
-            return _with(grasps_refused, Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
-                              "no assembly sequence is left without the excluded joinings", time.perf_counter() - t0,
-                              why, last_steps, last_hints))
+            return result(False, attempt, "no assembly sequence is left without the excluded joinings")
         best = None
         for yaw in FIXTURE_TURNS:
             hints: dict = {}
             rows, failed = _try(product, r.steps, layout, yaw, seed, hints)
             if failed is None:
-                v = Validation(product.name, True, attempt, yaw, rows, excluded, "", time.perf_counter() - t0, why,
-                               list(r.steps), hints)
-                return _with(grasps_refused, v)
+                last = (rows, yaw, list(r.steps), hints)
+                return result(True, attempt, "")
             if best is None or failed > best[1]:
                 best = (rows, failed, yaw, hints)
-        last_rows, failed, last_yaw, last_hints = best
-        last_steps = list(r.steps)
+        rows, failed, yaw, hints = best
+        last = (rows, yaw, list(r.steps), hints)
         if failed < 0:
-            return _with(grasps_refused, Validation(product.name, False, attempt, last_yaw, last_rows, excluded,
-                                                    f"the base part cannot be located: {last_rows[0]['reason']}",
-                                                    time.perf_counter() - t0, why, last_steps, last_hints))
+            return result(False, attempt, f"the base part cannot be located: {rows[0]['reason']}")
         s = r.steps[failed]
-        reason = f"{last_rows[failed]['outcome']}: {last_rows[failed]['reason']}"
-        if "centre_m" in s.grasp and last_rows[failed]["outcome"] == "unreachable":
+        reason = f"{rows[failed]['outcome']}: {rows[failed]['reason']}"
+        if "centre_m" in s.grasp and rows[failed]["outcome"] == "unreachable":
             refused_grasps.append(grasp_key(s.grasp))  # the joining again, with its next grasp
             grasps_refused.append({"step": s.step, "grasp": s.grasp, "reason": reason})
             continue
         excluded.append((sorted(s.moving), sorted(s.fixed)))
         why.append(reason)
-    return _with(grasps_refused, Validation(product.name, False, max_replans, last_yaw, last_rows, excluded,
-                      f"no valid plan within {max_replans} replans", time.perf_counter() - t0, why, last_steps,
-                      last_hints))
+    return result(False, max_replans, f"no valid plan within {max_replans} replans")

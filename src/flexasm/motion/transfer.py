@@ -244,12 +244,17 @@ def _lifted(H_BT: np.ndarray, dz: float) -> np.ndarray:
     return H
 
 
+def _once(ik_kw: dict) -> dict:
+    """The IK options without the random restarts: one try from the given seed."""
+    return {k: v for k, v in ik_kw.items() if k not in ("restarts", "rng")}
+
+
 def _cartesian(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, H_to: np.ndarray, points: int,
                resolution: float, ik_kw: dict) -> tuple[np.ndarray | None, str]:
     """Joint waypoints (points + 1, n) along the straight TCP line H_from -> H_to (same orientation),
     starting at q_from; each IK seeded from the previous, each joint segment checked penetration-free."""
     qs = [q_from]
-    ik_kw = {k: v for k, v in ik_kw.items() if k not in ("restarts", "rng")}  # a random restart leaves the branch
+    ik_kw = _once(ik_kw)  # a random restart leaves the branch
     for s in np.linspace(0.0, 1.0, points + 1)[1:]:
         H = H_from.copy()
         H[:3, 3] = (1.0 - s) * H_from[:3, 3] + s * H_to[:3, 3]
@@ -273,10 +278,13 @@ def _rise(arm: ArmInScene, q_from: np.ndarray, H_from: np.ndarray, lift: float, 
     end is still within the arm's margin of something (beside an upright profile, say): the free segment
     starts only where the margin holds."""
     why = ""
-    for k in range(1, LIFT_STEPS + 1):
-        qs, why = _cartesian(arm, q_from, H_from, _lifted(H_from, k * lift), points * k, resolution, ik_kw)
-        if qs is None:
+    qs = np.asarray(q_from, float)[None]
+    for k in range(1, LIFT_STEPS + 1):  # each growth goes on from the last line's upper end
+        more, why = _cartesian(arm, qs[-1], _lifted(H_from, (k - 1) * lift), _lifted(H_from, k * lift), points,
+                               resolution, ik_kw)
+        if more is None:
             return None, why
+        qs = np.concatenate([qs, more[1:]])
         problem = _endpoint_problem(arm, qs[-1], None)
         if not problem:
             return qs, ""
@@ -303,10 +311,9 @@ def transfer_via(arm: ArmInScene, q_start, H_BT_goal, *, lift: float = 0.10, rng
     H_start = arm.fk(q_start)
     # The goal's IK seeded from the given seeds first (where the validation found the goal: the branch its
     # straight motions were checked on), then from the start with the random restarts.
-    once = {k: v for k, v in ik_kw.items() if k not in ("restarts", "rng")}
     goal = None
     for seed in goal_seeds:
-        goal = solve_ik(arm, H_BT_goal, seed, collision_margin=0.0, **once)
+        goal = solve_ik(arm, H_BT_goal, seed, collision_margin=0.0, **_once(ik_kw))
         if goal.success:
             break
     if goal is None or not goal.success:

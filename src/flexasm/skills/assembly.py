@@ -406,6 +406,12 @@ class PlaceSlotNutIntoProfile(StepSkill):
         return [MoveFree(H_BT, what=f"{nut} at its slot's end")]
 
 
+def _search_grid(step: float, rings: int) -> list[tuple[float, float]]:
+    """A guarded search's offsets in a plane: the (2 rings + 1)^2 grid points `step` apart, nearest first."""
+    g = [(i * step, j * step) for i in range(-rings, rings + 1) for j in range(-rings, rings + 1)]
+    return sorted(g, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+
+
 class EnterSlot(CellSkill):
     """Push the nut on the blade into its slot's end, guarded: where it meets the profile's end face instead of
     the cavity (a jam), back off and try the next offset across the slot (a search over the clearance)."""
@@ -423,10 +429,9 @@ class EnterSlot(CellSkill):
         return {"entry": np.round(self.H[:3, 3], 4).tolist(), "depth_m": self.DEPTH}
 
     def _offsets(self):
-        """Offsets across the slot (tip y, z), nearest first, out to 3 steps: the nut's pocket clearance and the
-        base's localisation error together."""
-        g = [(i * self.STEP, j * self.STEP) for i in range(-3, 4) for j in range(-3, 4)]
-        return sorted(g, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+        """Offsets across the slot (tip y, z), out to 3 steps: the nut's pocket clearance and the base's
+        localisation error together."""
+        return _search_grid(self.STEP, 3)
 
     def simulate(self, ctx, path):
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "entry",
@@ -515,9 +520,7 @@ class SeatScrew(CellSkill):
         self.H, self.d = H_BT, d
 
     def _offsets(self):
-        g = [(i * self.STEP, j * self.STEP) for i in range(-self.RINGS, self.RINGS + 1)
-             for j in range(-self.RINGS, self.RINGS + 1)]
-        return sorted(g, key=lambda o: (o[0] ** 2 + o[1] ** 2, o))
+        return _search_grid(self.STEP, self.RINGS)
 
     def simulate(self, ctx, path):
         return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "seated", 0.5)

@@ -160,11 +160,18 @@ class CellModel:
         object id -> H_AP, its pose in the flange) on the gripper, the mounted tool on the coupling, the
         fingers at `finger_width` (m; None: fully open); the task site is the TCP or the tool's tip."""
         width = S.WSG_STROKE if finger_width is None else float(np.clip(finger_width, 0.0, S.WSG_STROKE))
-        key = (tool, round(width, 4), tuple(sorted(in_hand)),
-               tuple((o.id, o.state.value, tuple(np.round(o.H_WO[:3, 3], 4)))
-                     for o in world.objects.values() if o.type != "tool"))
-        if key in self._scenes:
-            return self._scenes[key]
+        key = (tool, tuple(sorted(in_hand)), tuple((o.id, o.state.value, tuple(np.round(o.H_WO[:3, 3], 4)))
+                                                   for o in world.objects.values() if o.type != "tool"))
+        if key not in self._scenes:
+            self._scenes = {key: self._compile_scene(world, tool, in_hand)}  # one at a time: the world changes
+        arm = self._scenes[key]
+        rest = arm.qpos_full(np.zeros(len(self.joint_names)))  # the fingers are joints: no new model for them
+        for f in ("finger_left", "finger_right"):
+            rest[arm.model.jnt_qposadr[arm.model.joint(f).id]] = width / 2
+        arm.set_rest(rest)
+        return arm
+
+    def _compile_scene(self, world: WorldState, tool: str | None, in_hand: dict[str, np.ndarray]) -> ArmInScene:
         objects = []
         for o in world.objects.values():
             if o.type == "tool" or o.id in in_hand:
@@ -183,14 +190,8 @@ class CellModel:
                 gripper.add_geom(name=f"{oid}/held{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                  pos=H_AP[:3, :3] @ c + H_AP[:3, 3], quat=S.quat(H_AP[:3, :3]), size=h,
                                  contype=S.PART, conaffinity=S.ENV | S.PART, density=0.0)
-        model = spec.compile()
-        arm = ArmInScene(model, self.joint_names, "tcp" if tool is None else f"{tool}/tip", margin=TRANSFER_MARGIN)
-        rest = arm.qpos_full(np.zeros(len(self.joint_names)))
-        for f in ("finger_left", "finger_right"):
-            rest[model.jnt_qposadr[model.joint(f).id]] = width / 2
-        arm.set_rest(rest)
-        self._scenes = {key: arm}  # one scene at a time: the world changes with every skill
-        return arm
+        return ArmInScene(spec.compile(), self.joint_names, "tcp" if tool is None else f"{tool}/tip",
+                          margin=TRANSFER_MARGIN)
 
     def _shape(self, part: str) -> dict:
         geom = self.parts[part].geom

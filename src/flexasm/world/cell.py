@@ -101,6 +101,9 @@ class CellLayout:
     def __post_init__(self):
         if not (self.offset_max >= 0 and self.yaw_max >= 0):
             raise ConfigError("layout.offset_max", self.offset_max, "must be >= 0")
+        for name in ("nut_pocket_clearance", "bracket_nest_clearance"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"layout.{name}", getattr(self, name), "must be >= 0 m")
         lo, hi = np.asarray(self.storage_lo_xy), np.asarray(self.storage_hi_xy)
         if np.any(hi <= lo):
             raise ConfigError("layout.storage", (self.storage_lo_xy, self.storage_hi_xy), "hi must exceed lo")
