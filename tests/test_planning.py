@@ -169,6 +169,19 @@ def test_gravity_prunes_a_hanging_part(tmp_path):
     assert {p.names[i] for i in cut.fixed} == {"P3"}
 
 
+def test_a_carried_profile_takes_its_nut_not_a_loose_bracket():
+    """l-shape: the upright with its slot nut is a subassembly (the gripper holds the profile, the spring nut
+    holds itself), joined to the base as a group; with its bracket not yet screwed it is not one (nothing
+    presses a carried bracket: it would fall)."""
+    p = load_product("l-shape")
+    g = build_graph(p, analyse(p))
+    idx = {n: i for i, n in enumerate(p.names)}
+    moving = {frozenset(p.names[i] for i in c.moving) for cuts in g.cuts.values() for c in cuts}
+    assert frozenset({"P2", "N1b"}) in moving
+    assert frozenset({"P2", "N1b", "B1"}) not in moving
+    assert frozenset({idx["P2"], idx["N1b"]}) in g.cuts
+
+
 # ------------------------------------------------------------------------------------------ plans
 
 
@@ -214,7 +227,8 @@ def test_same_seed_same_plan():
 
 def test_gripper_grasps_clear_the_other_parts():
     """Grasps chosen for held parts keep the opening within the stroke and the fingers off the
-    fixed side: with a stroke narrower than a profile, a profile cannot be joined."""
+    fixed side: with a stroke narrower than a profile, no profile is taken by itself (a group with a
+    profile is carried by its screwed bracket)."""
     p = load_product("l-shape")
     r = plan(p)
     for s in r.steps:
@@ -222,7 +236,8 @@ def test_gripper_grasps_clear_the_other_parts():
             assert 0 < s.grasp["opening_mm"] <= 110
     narrow = PlanSettings(gripper={"stroke_mm": 30.0})
     r2 = plan(p, narrow)
-    assert not r2.feasible
+    held = [s.grasp for s in r2.steps if s.tool == "gripper"]
+    assert held and all(g["opening_mm"] <= 30.0 and p.parts[p.index(g["part"])].type != "profile" for g in held)
 
 
 # ------------------------------------------------------------------------------------------ bad input

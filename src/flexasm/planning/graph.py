@@ -38,8 +38,10 @@ from flexasm.planning.spec import Product
 TYPE_RANK = {"screw": 0, "angle_bracket": 1, "slot_nut": 2, "profile": 3, "mesh": 3}
 # Parts that do not fall in any state: a screw in its thread, a spring-loaded slot nut (item "Slot
 # Nut 8 St M8" with spring) in its slot, an angle bracket pressed into its corner by the tool until
-# its first screw holds it. Modelled: the gravity check is about profiles and mesh parts.
+# its first screw holds it. Modelled: the gravity check is about profiles and mesh parts. A group the
+# gripper carries has no tool pressing its brackets: there an unscrewed bracket must rest on a part.
 SELF_HOLDING = ("screw", "slot_nut", "angle_bracket")
+SELF_HOLDING_CARRIED = ("screw", "slot_nut")
 TABLE_GAP = 1e-3  # m, a part whose lowest point is this close to the table's plane rests on it (modelled)
 
 
@@ -176,23 +178,27 @@ class _Analysis:
         return len(seen) == len(s)
 
     def support(self, s) -> int:
-        """The part in the fixture: the product's base, else the lowest part along gravity."""
+        """The part in the fixture: the product's base, else the lowest part along gravity that a fixture
+        holds (a profile or a mesh part before a slot nut, bracket or screw: a profile with its first nut
+        lies in the nut fixture by the profile)."""
         if self.product.base in s:
             return self.product.base
-        return max(s, key=lambda i: (float(self.centre[i] @ self.product.gravity), -i))
+        return max(s, key=lambda i: (self.types[i] not in SELF_HOLDING,
+                                     float(self.centre[i] @ self.product.gravity), -i))
 
-    def stable(self, s) -> bool:
+    def stable(self, s, carried: bool = False) -> bool:
         """No part of `s` falls along gravity. Held are: the support (fixture), parts resting on the
         table, screws and spring slot nuts (they hold themselves), parts that the others block
         along gravity, and, spreading from those, a bracket and a profile that a complete joint
-        (screw, bracket, slot nut, profile all in `s`) screws to a held part."""
+        (screw, bracket, slot nut, profile all in `s`) screws to a held part. `carried`: the group is the
+        moving side, held by the gripper at its support (`SELF_HOLDING_CARRIED`)."""
         if len(s) == 1:
             return True
         s = frozenset(s)
         others = list(s)
         held = {self.support(s)}
         for i in s:
-            if self.types[i] in SELF_HOLDING or self.on_table[i]:
+            if self.types[i] in (SELF_HOLDING_CARRIED if carried else SELF_HOLDING) or self.on_table[i]:
                 held.add(i)
             elif self.maps.blocked[i, [j for j in others if j != i], self.g].any():
                 held.add(i)
@@ -274,13 +280,13 @@ def _cut(A: _Analysis, s, moving, fixed, graph) -> Cut | None:
     free = A.free(moving, fixed)
     if not free.any():
         return None
-    if not (A.stable(fixed) and A.stable(moving)):
-        graph.pruned += 1
-        return None
     # the fixed side holds the support (the fixture part); swap so the moving side does not
     if A.support(s) in moving:
         moving, fixed = fixed, moving
         free = free[A.maps.antipode]
+    if not (A.stable(fixed) and A.stable(moving, carried=True)):
+        graph.pruned += 1
+        return None
     return Cut(s, frozenset(moving), frozenset(fixed), tuple(int(k) for k in np.flatnonzero(free)))
 
 
