@@ -9,7 +9,7 @@ from flexasm.errors import ConfigError
 from flexasm.planning.spec import load_product
 from flexasm.robot.scene import GRIPPER, PART, SceneObject, build_scene
 from flexasm.sim.build_cell import planned_approaches, stored_parts
-from flexasm.world.cell import CellLayout, fixture_pose, storage_poses
+from flexasm.world.cell import CellLayout, fixture_pose, nut_fixture_pose, storage_poses
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +63,29 @@ def test_fixture_pose(lshape):
     lo, hi = _world_bounds(base, poses["P1"])
     assert lo[2] == pytest.approx(layout.fixture_top_z, abs=1e-9)
     assert np.allclose(0.5 * (lo[:2] + hi[:2]), layout.fixture_centre_xy, atol=1e-9)
+
+
+def test_nut_fixture_pose(lshape):
+    """The upright of the l-shape in the nut fixture: its grasp's approach down (the grasp that placed it takes
+    it out), along y over the pedestal, on its top; its nut's side slot faces the arm's base; a slot that would
+    face the pedestal is a ConfigError."""
+    product, parts, layout, _ = lshape
+    P2 = next(p for p in parts if p.name == "P2")
+    H_WP, H_WN = product.parts[product.index("P2")].H_WP, product.parts[product.index("N1b")].H_WP
+    n_slot = -(H_WP[:3, :3].T @ H_WN[:3, 2])  # outward, against the nut's z
+    entry = (np.linalg.inv(H_WP) @ H_WN)[:3, 3]
+    H = nut_fixture_pose(layout, P2, n_slot, entry)
+    assert np.allclose(H[:3, :3] @ P2.n, [0, 0, -1], atol=1e-9)
+    lo, hi = _world_bounds(P2, H)
+    assert lo[2] == pytest.approx(layout.nut_fixture_top_z, abs=1e-9)
+    assert hi[1] - lo[1] > hi[0] - lo[0]  # along y
+    assert np.allclose(0.5 * (lo[:2] + hi[:2]), layout.nut_fixture_centre_xy, atol=1e-9)
+    n = H[:3, :3] @ n_slot
+    toward_base = -n[:2] @ H[:2, 3] / np.linalg.norm(H[:2, 3])
+    assert max(n[2], toward_base) > 0.9
+    R_down = np.linalg.inv(H[:3, :3]) @ np.array([0.0, 0.0, -1.0])  # the slot normal the pedestal would face
+    with pytest.raises(ConfigError, match="face the pedestal"):
+        nut_fixture_pose(layout, P2, R_down, entry)
 
 
 def test_storage_too_small_is_a_config_error(lshape):

@@ -16,6 +16,7 @@ from flexasm.skills.assembly import PlaceGroupOnAssembly, TaskSkill
 from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import CellModel, inv
 from flexasm.skills.engine import SkillContext
+from flexasm.world.cell import CellLayout
 from flexasm.world.state import ObjectState
 from flexasm.world.store import ProductStore
 
@@ -26,41 +27,59 @@ def lshape():
     return p, plan(p)
 
 
+@pytest.fixture(scope="module")
+def lshape_valid():
+    p = load_product("l-shape")
+    return p, validate(p)
+
+
 def _ctx(p, r, **kw):
     cell = CellModel(p, r.steps)
     return SkillContext(world=cell.initial_world(), cell=cell, rng=np.random.default_rng(0), q=HOME_Q.copy(), **kw)
 
 
-def test_position_two_profiles_validates_and_leaves_the_profile_at_its_goal(lshape):
-    p, r = lshape
-    events = []
-    ctx = _ctx(p, r, on_event=events.append)
-    step = r.steps[0]
-    assert step.task_type == "position_two_profiles"
-    res = TaskSkill(step).run(ctx, SkillMode.SIMULATE)
-    assert res.outcome is SkillOutcome.SUCCEEDED, res.reason
-    assert res.duration_s > 1.0  # the transfers' predicted time
-    P2, P1 = ctx.world.by_part("P2"), ctx.world.by_part("P1")
-    assert P2.state is ObjectState.PLACED and ctx.world.grippers["gripper"] is None and not ctx.in_hand
-    # P2 sits where the product puts it relative to P1 (the world state's belief)
-    H_rel = inv(P1.H_WO) @ P2.H_WO
-    H_goal = inv(p.parts[p.index("P1")].H_WP) @ p.parts[p.index("P2")].H_WP
-    assert np.allclose(H_rel, H_goal, atol=1e-6)
-    names = [e[2] for e in events if e[0] == "end"]
-    assert "MoveFree" in names and "Grip" in names and "Release" in names
-    assert events[-1][1] == "position_two_profiles"
+def _run_until(p, v, task_type, **kw):
+    """The validated plan's tasks in simulate mode up to the first of `task_type`; (ctx, results)."""
+    cell = CellModel(p, v.steps, fixture_yaw=v.fixture_yaw)
+    ctx = SkillContext(world=cell.initial_world(), cell=cell, rng=np.random.default_rng(0), q=HOME_Q.copy(),
+                       q_hints=dict(v.q_hints), **kw)
+    results = []
+    for step in v.steps:
+        results.append((step, TaskSkill(step).run(ctx, SkillMode.SIMULATE, str(step.step))))
+        if step.task_type == task_type:
+            break
+    return ctx, results
 
 
-def test_skills_are_recorded_with_world_snapshots(lshape, tmp_path):
-    p, r = lshape
+def test_the_upright_takes_its_nut_in_the_nut_fixture_and_joins_the_base_as_a_group(lshape_valid, tmp_path):
+    """l-shape, simulate mode: the upright goes from storage into the nut fixture, is located by touch, takes its
+    slot nut there, and is carried with it onto the base, where the assembly fixture clamps it; the world state
+    and the store follow every skill."""
+    p, v = lshape_valid
+    assert v.valid, v.reason
     store = ProductStore(f"sqlite:///{tmp_path / 'flexasm.db'}")
     store.add_product(p.name, {"name": p.name})
     run = store.start_run(p.name, None, mode="simulate")
-    ctx = _ctx(p, r, store=store, run_id=run)
-    assert TaskSkill(r.steps[0]).run(ctx, SkillMode.SIMULATE).succeeded
+    events = []
+    ctx, results = _run_until(p, v, "position_two_profiles", store=store, run_id=run, on_event=events.append)
+    assert [s.task_type for s, _ in results][-1] == "position_two_profiles"
+    for step, res in results:
+        assert res.outcome is SkillOutcome.SUCCEEDED, (step.step, res.reason)
+    first_nut = next(s for s, _ in results if s.task_type == "insert_first_slot_nut" and "P2" in s.fixed)
+    names = [e[2] for e in events if e[0] == "end"]
+    assert {"PlacePegInHole", "LocateByTouch", "Clamp", "MoveFree", "Grip", "Release"} <= set(names)
+    P2, P1, N = (ctx.world.by_part(n) for n in ("P2", "P1", first_nut.moving[0]))
+    assert P2.state is ObjectState.PLACED and P2.holder == "fixture"  # clamped on the assembly
+    assert ctx.world.grippers["gripper"] is None and not ctx.in_hand
+    assert N.group == P2.group != P1.group  # carried as a group; joined to the base only by its screws
+    # the upright sits where the product puts it relative to the base, its nut in it as planned
+    part = {q.name: q for q in p.parts}
+    assert np.allclose(inv(P1.H_WO) @ P2.H_WO, inv(part["P1"].H_WP) @ part["P2"].H_WP, atol=1e-6)
+    H_nut, H_goal = inv(P2.H_WO) @ N.H_WO, inv(part["P2"].H_WP) @ part[N.part].H_WP
+    assert np.allclose(H_nut[:3, 3], H_goal[:3, 3], atol=1e-6)  # up to the nut's half turn about its z
+    assert np.allclose(H_nut[:3, 2], H_goal[:3, 2], atol=1e-6)
     rows = store.skills(run)
-    assert rows[0]["path"] == "position_two_profiles"  # in the order they started
-    assert rows[1]["path"] == "position_two_profiles/PickUpGroupFromStorage"
+    assert rows[0]["path"] == "1"  # in the order they started
     assert all(row["outcome"] == "succeeded" for row in rows)
     resume = store.resume_point(run)
     assert resume.world is not None and resume.world.by_part("P2").state is ObjectState.PLACED
@@ -69,21 +88,24 @@ def test_skills_are_recorded_with_world_snapshots(lshape, tmp_path):
 def test_placing_what_is_not_carried_is_a_typed_failure(lshape):
     p, r = lshape
     ctx = _ctx(p, r)
-    res = PlaceGroupOnAssembly(r.steps[0]).run(ctx, SkillMode.SIMULATE)
+    step = next(s for s in r.steps if s.task_type == "position_two_profiles")
+    res = PlaceGroupOnAssembly(step).run(ctx, SkillMode.SIMULATE)
     assert res.outcome is SkillOutcome.PRECONDITION_FAILED
     assert "not carried" in res.reason
 
 
-def test_a_refused_step_goes_back_to_the_planner(lshape):
-    """Validation refuses a step (here: a slot nut the arm cannot bring to its slot's end with the side-mounted
-    nut tool), the planner is asked again without that joining and proposes a different sequence."""
-    p, _ = lshape
-    v = validate(p, max_replans=1)
-    assert v.excluded, "the first plan is refused in this layout"
-    moving, fixed = v.excluded[0]
-    second = plan(p, exclude=v.excluded[:1])
-    assert second.feasible
-    assert all((sorted(s.moving), sorted(s.fixed)) != (moving, fixed) for s in second.steps)
+def test_a_refused_step_goes_back_to_the_planner():
+    """A failure injected in simulate mode: the nut fixture moved out of the arm's reach. The upright's first
+    nut is refused (excluded with its reason), the planner is asked again without that joining, and its next
+    sequence avoids it; with no other way to that nut, the validation stops with a clear reason."""
+    p = load_product("l-shape")
+    far = CellLayout(nut_fixture_centre_xy=(0.9, -0.6))
+    v = validate(p, far, max_replans=2)
+    assert not v.valid
+    assert (["N1b"], ["P2"]) in v.excluded
     j = v.to_json()
-    assert j["excluded"][0]["reason"].startswith(("unreachable", "precondition_failed"))
+    why = next(e["reason"] for e in j["excluded"] if e["moving"] == ["N1b"] and e["fixed"] == ["P2"])
+    assert why.startswith(("unreachable", "precondition_failed")), why
+    second = plan(p, exclude=v.excluded[:1])
+    assert all((sorted(s.moving), sorted(s.fixed)) != tuple(v.excluded[0]) for s in second.steps)
     assert all(t["outcome"] in {o.value for o in SkillOutcome} for t in j["tasks"])

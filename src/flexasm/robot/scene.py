@@ -253,6 +253,9 @@ def _add_environment(spec: mujoco.MjSpec, layout: CellLayout) -> None:
     (fx, fy), (fhx, fhy) = layout.fixture_centre_xy, layout.fixture_half_xy
     _env_box(wb, "fixture", (fx, fy, z + layout.fixture_height / 2), (fhx, fhy, layout.fixture_height / 2),
              rgba=(0.35, 0.35, 0.4, 1))
+    (nx, ny), (nhx, nhy) = layout.nut_fixture_centre_xy, layout.nut_fixture_half_xy
+    _env_box(wb, "nut_fixture", (nx, ny, z + layout.nut_fixture_height / 2), (nhx, nhy, layout.nut_fixture_height / 2),
+             rgba=(0.35, 0.35, 0.4, 1))
     # nut tray: a plate under the grid of slots
     (cols, rows), pitch = layout.nut_tray_grid, layout.nut_tray_pitch
     _env_box(wb, "nut_tray", (*layout.nut_tray_centre_xy, z + layout.nut_tray_height / 2),
@@ -341,7 +344,7 @@ def build_scene(layout: CellLayout, objects, *, free: bool, arm: str = "iiwa14",
             _add_tool(spec.worldbody, name, H, free)
     names = set()
     for obj in objects:
-        if obj.name in names or obj.name in ("nut_tool", "screwdriver", "gripper", "table", "fixture"):
+        if obj.name in names or obj.name in ("nut_tool", "screwdriver", "gripper", "table", "fixture", "nut_fixture"):
             raise ConfigError("object", obj.name, "duplicate or reserved name")
         names.add(obj.name)
         _add_object(spec, obj, free)

@@ -175,6 +175,9 @@ class BuildCell:
             weld(f"tool/{t}", "gripper", t)
             weld(f"rack/{t}", "world", t)
         weld(f"fixture/{self.base}", "world", self.base)
+        for pr in profiles:  # a fixture's clamp (the nut fixture's, or the assembly fixture's on a placed profile)
+            if pr != self.base:
+                weld(f"clamp/{pr}", "world", pr)
         for c in self.product.connections:
             weld(f"fasten/{c.screw}/{c.bracket}", c.bracket, c.screw)
             weld(f"fasten/{c.nut}/{c.bracket}", c.bracket, c.nut)

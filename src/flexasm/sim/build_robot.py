@@ -438,6 +438,19 @@ class BuildRobot:
             self.latch(f"magnet/{tool}/{best}", best)
             self.magnet_latched = best
 
+    def clamp(self, part: str, on: bool) -> None:
+        """A fixture's clamp closes on (or opens from) the profile `part`, holding it where it lies: the nut
+        fixture's, or the assembly fixture's on a profile placed on the assembly (Publication 1 Sec. 7.1: the
+        fixture "prevents sliding of the parts during assembly operations"). Modelled: a weld to the world at
+        its present pose."""
+        name = f"clamp/{part}"
+        if name not in self.welds:
+            raise ConfigError("clamp", part, "is no profile a fixture can clamp in this cell")
+        if on:
+            self.welds.on(name)
+        else:
+            self.welds.off(name)
+
     def drive_screw(self) -> bool:
         """Tighten the screw on the screwdriver's bit: True when it sits in its slot nut's hole within the
         clearance and is seated (axial within `DRIVE_AXIAL_TOL` of its goal); then the joint is fastened

@@ -19,7 +19,7 @@ from flexasm.robot import scene as S
 from flexasm.skills import moves
 from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import inv, pose
-from flexasm.skills.device import (Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool,
+from flexasm.skills.device import (Clamp, Grip, LockTool, Magnet, MoveFree, MoveLinear, Release, Tighten, UnlockTool,
                                    link_contacts)
 from flexasm.skills.engine import CellSkill, SkillContext, SkillSequence
 from flexasm.world.state import ObjectState, WorldStateError
@@ -38,10 +38,11 @@ def _shift(H: np.ndarray, d: np.ndarray) -> np.ndarray:
     return H
 
 
-def _direction_B(ctx: SkillContext, step) -> np.ndarray:
-    """The step's joining direction (product frame) in B."""
-    base = ctx.cell.product.parts[ctx.cell.product.base]
-    R_BW = (ctx.world.by_part(base.name).H_WO @ inv(base.H_WP))[:3, :3]
+def _direction_B(ctx: SkillContext, step, ref: str | None = None) -> np.ndarray:
+    """The step's joining direction (product frame) in B, the product frame placed by the believed pose of
+    the part `ref` (default the base part)."""
+    r = ctx.cell.parts[ref] if ref is not None else ctx.cell.product.parts[ctx.cell.product.base]
+    R_BW = (ctx.world.by_part(r.name).H_WO @ inv(r.H_WP))[:3, :3]
     d = R_BW @ np.asarray(step.direction, float)
     return d / np.linalg.norm(d)
 
@@ -68,7 +69,9 @@ class Take(CellSkill):
 
     def effects(self, ctx, result):
         ctx.world.grasp(self.obj, self.holder)
-        ctx.in_hand[self.obj] = self.H_AP
+        H_OW = inv(ctx.world.get(self.obj).H_WO)
+        for m in ctx.world.group_members(self.obj):  # its group rides along (a profile's slot nuts)
+            ctx.in_hand[m.id] = self.H_AP @ H_OW @ m.H_WO
 
 
 class Leave(CellSkill):
@@ -92,6 +95,8 @@ class Leave(CellSkill):
 
     def effects(self, ctx, result):
         H_AP = ctx.in_hand.pop(self.obj)
+        for m in ctx.world.group_members(self.obj):
+            ctx.in_hand.pop(m.id, None)
         H_BT = ctx.last_H_BT if (ctx.robot is not None and ctx.last_H_BT is not None) else self.H_BT
         H_AT = ctx.cell.H_A_task(ctx.tool)
         ctx.world.release(self.obj, self.state, self.holder)
@@ -116,10 +121,11 @@ LIMIT_MARGIN = 0.15  # rad, a target whose joints come this near a limit is take
 HINT_SEEDS = 24  # the validation's latest transfer targets tried as IK seeds by _best_of
 
 
-def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
+def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None = None) -> np.ndarray:
     """Of equivalent task-frame targets, the one whose inverse kinematics (believed scene, seeded from the
     current joints) keeps the arm's links clear of the parts, lands clear of the joint limits and nearest the
-    current joints; the first if none is reachable (the motion skill then says why)."""
+    current joints; the first if none is reachable (the motion skill then says why). `then` (3,): the motion
+    goes on by this translation from the target (a slot nut's slide along its slot), whose end is judged too."""
     if len(cands) == 1:
         return cands[0]
     arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
@@ -137,17 +143,25 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray]) -> np.ndarray:
             r = solve_ik(arm, H, q0, collision_margin=0.0, restarts=4, rng=ctx.rng)
         if not r.success:
             continue
-        near_limit = np.any((r.q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - r.q < LIMIT_MARGIN))
-        c = float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0) + (200.0 if link_contacts(arm, r.q) else 0.0)
+        qs = [r.q]
+        if then is not None:  # the end of the motion that follows, from here
+            r2 = solve_ik(arm, _shift(H, then), r.q, collision_margin=0.0)
+            qs.append(r2.q if r2.success else None)
+        if any(q is None for q in qs):
+            continue
+        near_limit = any(np.any((q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - q < LIMIT_MARGIN)) for q in qs)
+        c = (float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0)
+             + (200.0 if any(link_contacts(arm, q) for q in qs) else 0.0))
         if c < cost:
             best, cost = H, c
     return best
 
 
-def _reachable_turn(ctx: SkillContext, H_BP: np.ndarray, H_PT: np.ndarray, part_type: str) -> np.ndarray:
+def _reachable_turn(ctx: SkillContext, H_BP: np.ndarray, H_PT: np.ndarray, part_type: str,
+                    then: np.ndarray | None = None) -> np.ndarray:
     """The task frame for a part at H_BP over the part's symmetric turns about its own z (`_best_of`)."""
     m = SYMMETRY.get(part_type, 1)
-    return _best_of(ctx, [H_BP @ _rot_z(2 * np.pi * k / m) @ H_PT for k in range(m)])
+    return _best_of(ctx, [H_BP @ _rot_z(2 * np.pi * k / m) @ H_PT for k in range(m)], then)
 
 
 def _gripper_turn(ctx: SkillContext, H_BT: np.ndarray) -> np.ndarray:
@@ -246,12 +260,14 @@ class PickUpGroupFromStorage(SkillSequence):
 
     def children(self, ctx, mode):
         if self.side == "fixed":
-            # the fixed side of a first slot nut: a profile already clamped in the assembly fixture stays there
+            # the fixed side of a first slot nut: a profile in a fixture stays there, one in storage is taken
             if _in_fixture(ctx, self.step.fixed):
                 return []
-            raise WorldStateError(f"{' '.join(self.step.fixed)}: a profile in storage would need the nut fixture "
-                                  "(Publication 1 Fig. 11), which this cell has not")
-        part = self.step.grasp.get("part", self.step.moving[0])
+            part = _nut_profile(ctx, self.step.moving[0])
+            if part not in ctx.cell.grasps:
+                raise WorldStateError(f"{part}: no planned finger grasp takes it to the nut fixture")
+        else:
+            part = self.step.grasp.get("part", self.step.moving[0])
         o = ctx.world.by_part(part)
         if o.type == "slot_nut":
             if ctx.tool != "nut_tool":
@@ -274,10 +290,12 @@ class PickUpGroupFromStorage(SkillSequence):
         H_BT = _gripper_turn(ctx, o.H_WO @ g.H_PT)
         up = np.array([0.0, 0.0, LIFT])
         H_AP = ctx.cell.H_A_tcp @ inv(inv(o.H_WO) @ H_BT)
+        # a profile clamped in a fixture (not the base) is let go by the clamp once the fingers hold it
+        unclamp = [Clamp(part, False)] if o.holder in FIXTURES and o.type == "profile" else []
         return [Release(min(g.width + OPEN_MARGIN, 0.11)), MoveFree(_shift(H_BT, up), what=f"above {part}"),
-                       MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"),
-                       Grip(max(g.width - 0.01, 0.0), opening=g.width),
-                       Take(o.id, "gripper", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
+                MoveLinear(H_BT, speed=0.05, what=f"{part}'s grasp"),
+                Grip(max(g.width - 0.01, 0.0), opening=g.width), *unclamp,
+                Take(o.id, "gripper", H_AP), MoveLinear(_shift(H_BT, up), what="lift")]
 
 
 class PickUpScrew(SkillSequence):
@@ -331,11 +349,14 @@ class PlaceGroupOnAssembly(StepSkill):
         H_BT = ctx.cell.goal_pose(part, ctx.world) @ _H_PT(ctx, o.id)
         g = ctx.cell.grasps[part]
         back = -H_BT[:3, 2] * APPROACH  # out along the approach, away from the part
+        # a profile on the assembly: the assembly fixture clamps it (nothing holds it but its screws, later)
+        clamp = [Clamp(part, True)] if o.type == "profile" else []
         return [MoveFree(_shift(H_BT, -d * APPROACH), what=f"{part} before its goal"),
                 MoveLinear(_shift(H_BT, d * OVERSHOOT), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE,
                            contact="required", stiffness=moves.SOFT, H_BT_check=_shift(H_BT, -d * SHORT),
                            what=f"{part} onto the assembly"),
-                Release(min(g.width + OPEN_MARGIN, 0.11)), Leave(o.id, self.state, H_BT),
+                *clamp, Release(min(g.width + OPEN_MARGIN, 0.11)),
+                Leave(o.id, self.state, H_BT, holder="fixture" if clamp else None),
                 MoveLinear(_shift(H_BT, back), what="back off")]
 
 
@@ -343,44 +364,87 @@ class PutAngleBracket(PlaceGroupOnAssembly):
     name = "PutAngleBracket"
 
 
+FIXTURES = ("fixture", "nut_fixture")  # holders that clamp: the assembly fixture and the nut fixture
+
+
 def _in_fixture(ctx: SkillContext, parts) -> bool:
-    """Some part of the group is held by the assembly fixture."""
-    return any(m.holder == "fixture" for p in parts for m in ctx.world.group_members(ctx.world.by_part(p).id))
+    """Some part of the group is held by a fixture."""
+    return any(m.holder in FIXTURES for p in parts for m in ctx.world.group_members(ctx.world.by_part(p).id))
 
 
-class _FixedSideInFixture(StepSkill):
-    """The steps of a first slot nut that bring the profile to the nut fixture and back to the assembly fixture
-    (Publication 1 Fig. 11): nothing to do for a profile clamped in the assembly fixture already; this cell has
-    no nut fixture for one in storage."""
+def _nut_profile(ctx: SkillContext, nut: str) -> str:
+    """The profile whose slot holds `nut` in the product."""
+    return next(c.profile for c in ctx.cell.product.connections if c.nut == nut)
 
+
+class PlacePegInHole(StepSkill):
+    """A first slot nut's profile, carried from storage, into the nut fixture (Publication 1 Fig. 11): lowered
+    onto the pedestal, guarded, clamped, let go, then located by touch (a finger grasp centres it across the
+    fingers only: along its length it is as far off as it lay in storage). Nothing to do for a profile in a
+    fixture already."""
+
+    name = "PlacePegInHole"
+
+    def check(self, ctx):
+        if _in_fixture(ctx, self.step.fixed):
+            return None
+        held = [o.part for o in ctx.world.objects.values() if o.holder == "nut_fixture"]
+        if held:
+            return f"the nut fixture holds {held[0]} (it waits there for its joining)"
+        return None
 
     def children(self, ctx, mode):
         if _in_fixture(ctx, self.step.fixed):
             return []
-        raise WorldStateError(f"{' '.join(self.step.fixed)}: needs the nut fixture (Publication 1 Fig. 11), "
-                              "which this cell has not")
+        nut = self.step.moving[0]
+        part = _nut_profile(ctx, nut)
+        o = ctx.world.by_part(part)
+        H_BT = ctx.cell.nut_fixture_pose(part, nut, self.step.direction) @ _H_PT(ctx, o.id)
+        down = np.array([0.0, 0.0, -1.0])
+        g = ctx.cell.grasps[part]
+        return [MoveFree(_shift(H_BT, -down * APPROACH), what=f"{part} above the nut fixture"),
+                MoveLinear(_shift(H_BT, down * OVERSHOOT), speed=moves.CONTACT_SPEED, guard_force=GUARD_FORCE,
+                           contact="required", stiffness=moves.SOFT, H_BT_check=_shift(H_BT, -down * SHORT),
+                           what=f"{part} onto the nut fixture"),
+                Clamp(part, True), Release(min(g.width + OPEN_MARGIN, 0.11)),
+                Leave(o.id, ObjectState.IN_FIXTURE, H_BT, holder="nut_fixture"),
+                MoveLinear(_shift(H_BT, -H_BT[:3, 2] * APPROACH), what="back off"), LocateByTouch(part)]
 
 
-class PlacePegInHole(_FixedSideInFixture):
-    name = "PlacePegInHole"
+class PickUpAndPlaceGroupInAssemblyFixture(StepSkill):
+    """The last skill of a first slot nut (Publication 1 Fig. 11): the base part lies in the assembly fixture
+    already, and another profile with its nut waits in the nut fixture for the joining that takes it to the
+    assembly (`position_two_profiles`): nothing to move here."""
 
-
-class PickUpAndPlaceGroupInAssemblyFixture(_FixedSideInFixture):
     name = "PickUpAndPlaceGroupInAssemblyFixture"
+
+    def children(self, ctx, mode):
+        return []
 
 
 def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
-    """The nut's goal H_BN and how far back along the joining direction it is outside its profile."""
-    H_BN = ctx.cell.goal_pose(nut, ctx.world)
-    conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
-    prof = ctx.cell.parts[conn.profile]
-    H_BPr = ctx.cell.goal_pose(conn.profile, ctx.world)
+    """The nut's goal H_BN in its profile (as believed, wherever the profile is) and how far back along the
+    joining direction it is outside the profile."""
+    profile = _nut_profile(ctx, nut)
+    H_BN = ctx.cell.goal_pose(nut, ctx.world, ref=profile)
+    prof = ctx.cell.parts[profile]
+    H_BPr = ctx.world.by_part(profile).H_WO
     lo, hi = prof.geom.mesh.bounds
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     w = corners @ H_BPr[:3, :3].T + H_BPr[:3, 3]
-    d = _direction_B(ctx, step)
+    d = _direction_B(ctx, step, ref=profile)
     out = float(H_BN[:3, 3] @ d - (w @ d).min()) + 0.010 + 0.005  # the nut's half length and a clearance
     return H_BN, out
+
+
+def _nut_entry(ctx: SkillContext, step) -> tuple[np.ndarray, np.ndarray, float]:
+    """(H_BT at the slot's end, the slot's direction d in B, the slide's length): the nut's symmetric turn
+    chosen for the entry and the slide's end together (a long slide can carry the wrist into its limit)."""
+    nut = step.moving[0]
+    H_BN, out = _slot_entry(ctx, step, nut)
+    d = _direction_B(ctx, step, ref=_nut_profile(ctx, nut))
+    o = ctx.world.by_part(nut)
+    return _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type, then=d * out), d, out
 
 
 class PlaceSlotNutIntoProfile(StepSkill):
@@ -398,12 +462,8 @@ class PlaceSlotNutIntoProfile(StepSkill):
         return None
 
     def children(self, ctx, mode):
-        nut = self.step.moving[0]
-        H_BN, out = _slot_entry(ctx, self.step, nut)
-        d = _direction_B(ctx, self.step)
-        o = ctx.world.by_part(nut)
-        H_BT = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
-        return [MoveFree(H_BT, what=f"{nut} at its slot's end")]
+        H_BT, _, _ = _nut_entry(ctx, self.step)
+        return [MoveFree(H_BT, what=f"{self.step.moving[0]} at its slot's end")]
 
 
 def _search_grid(step: float, rings: int) -> list[tuple[float, float]]:
@@ -468,10 +528,8 @@ class MoveSlotNutInProfile(StepSkill):
     def children(self, ctx, mode):
         nut = self.step.moving[0]
         o = ctx.world.by_part(nut)
-        H_BN, out = _slot_entry(ctx, self.step, nut)
-        d = _direction_B(ctx, self.step)
         # the same turn as at the slot's end (where PlaceSlotNutIntoProfile brought it): along the slot from there
-        H_entry = _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type)
+        H_entry, d, out = _nut_entry(ctx, self.step)
         H_BT = _shift(H_entry, d * out)
         conn = next(c for c in ctx.cell.product.connections if c.nut == nut)
         out_of_slot = -H_BT[:3, 2] * APPROACH  # the blade leaves through the opening, against the nut's z
@@ -715,6 +773,8 @@ class LocateByTouch(SkillSequence):
         ext = bhi - blo
         i_long = 0 if ext[0] >= ext[1] else 1
         e_long = np.eye(3)[i_long]
+        if np.linalg.norm((c + e_long * 0.5 * ext[i_long])[:2]) < np.linalg.norm((c - e_long * 0.5 * ext[i_long])[:2]):
+            e_long = -e_long  # the end touched (at -e_long) is the one nearer the arm's base axis
         # the side facing the arm's base (at the origin of B), or +y when the part lies across it
         u_side = -np.sign(c[1 - i_long]) * np.eye(3)[1 - i_long] if abs(c[1 - i_long]) > 1e-3 else np.eye(3)[1]
         if i_long == 1 and abs(c[0]) > 1e-3:

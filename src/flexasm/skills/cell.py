@@ -21,7 +21,8 @@ from flexasm.motion.ik import ArmInScene
 from flexasm.planning.spec import Product
 from flexasm.robot import scene as S
 from flexasm.robot.kinematics import RobotModel
-from flexasm.world.cell import CellLayout, StoredPart, fixture_pose, storage_poses, tool_rest_poses
+from flexasm.world.cell import (CellLayout, StoredPart, fixture_pose, nut_fixture_pose, storage_poses,
+                                tool_rest_poses)
 from flexasm.world.state import ObjectState, WorldState
 
 TOOLS = ("nut_tool", "screwdriver")
@@ -96,6 +97,7 @@ class CellModel:
                                                       R.T @ np.array(g["closing_axis"]),
                                                       R.T @ np.array(g["approach"]), g["opening_mm"] * 1e-3)
         stored = stored_parts(product, {k: g.n for k, g in self.grasps.items()})
+        self.stored = {sp.name: sp for sp in stored}
         base = product.parts[product.base].name
         c, sy = np.cos(fixture_yaw), np.sin(fixture_yaw)
         centre = np.array([*layout.fixture_centre_xy, 0.0])
@@ -130,11 +132,25 @@ class CellModel:
         m = float(sum(masses))
         return m, np.sum([mi * ci for mi, ci in zip(masses, coms)], axis=0) / m
 
-    def goal_pose(self, part: str, world: WorldState) -> np.ndarray:
-        """H_BP of `part` at its goal, relative to the believed pose of the base part."""
-        base = self.product.parts[self.product.base]
-        H_BW = world.by_part(base.name).H_WO @ inv(base.H_WP)
+    def goal_pose(self, part: str, world: WorldState, ref: str | None = None) -> np.ndarray:
+        """H_BP of `part` at its goal, relative to the believed pose of the part `ref` (default the base part;
+        a slot nut's goal lies in its profile, wherever that is)."""
+        r = self.parts[ref] if ref is not None else self.product.parts[self.product.base]
+        H_BW = world.by_part(r.name).H_WO @ inv(r.H_WP)
         return H_BW @ self.parts[part].H_WP
+
+    def nut_fixture_pose(self, profile: str, nut: str, direction) -> np.ndarray:
+        """H_BP of `profile` clamped in the nut fixture for `nut` (`flexasm.world.cell.nut_fixture_pose`): the
+        nut's slot (outward normal: against the nut's z) and the end it enters by (it moves along
+        `direction`, product frame) from the product's poses."""
+        H_WP, H_WN = self.parts[profile].H_WP, self.parts[nut].H_WP
+        R_PW = H_WP[:3, :3].T
+        n = -(R_PW @ H_WN[:3, 2])
+        d = R_PW @ np.asarray(direction, float)
+        p_N = (inv(H_WP) @ H_WN)[:3, 3]
+        c = self.stored[profile].corners()
+        entry = p_N - d * float(p_N @ d - (c @ d).min())
+        return nut_fixture_pose(self.layout, self.stored[profile], n, entry)
 
     # ------------------------------------------------------------------ the world state at the start
     def initial_world(self) -> WorldState:

@@ -1,5 +1,6 @@
 """Device-level skills (Publication 1 Fig. 7, lowest level): move collision-free, move straight (optionally
-guarded), grip, release, lock and unlock a tool, switch the tool's magnet, tighten a screw.
+guarded), grip, release, lock and unlock a tool, switch the tool's magnet, clamp a profile in a fixture, tighten a
+screw.
 
 In simulate mode a motion is planned on the believed scene (`CellModel.arm_scene`: mink IK, OMPL transfers)
 and its duration estimated from its timing; the robot is not touched. In execute mode the same plan is made
@@ -248,6 +249,28 @@ class Magnet(CellSkill):
         ctx.robot.magnet(self.on)
         dt = moves.wait(ctx.robot, 0.2)
         return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED, "on" if self.on else "off", dt)
+
+
+class Clamp(CellSkill):
+    """Close (or open) a fixture's clamp on a profile: the nut fixture's, or the assembly fixture's on a
+    profile placed on the assembly."""
+
+    name = "Clamp"
+    CLAMP_S = 0.5  # s, a pneumatic clamp closing or opening, modelled
+
+    def __init__(self, part: str, on: bool):
+        self.part, self.on = part, on
+
+    def params(self) -> dict:
+        return {"part": self.part, "on": self.on}
+
+    def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
+        return self._result(SkillMode.SIMULATE, SkillOutcome.SUCCEEDED, "clamp", self.CLAMP_S)
+
+    def execute(self, ctx: SkillContext, path: str) -> SkillResult:
+        ctx.robot.clamp(self.part, self.on)
+        dt = moves.wait(ctx.robot, self.CLAMP_S)
+        return self._result(SkillMode.EXECUTE, SkillOutcome.SUCCEEDED, "closed" if self.on else "open", dt)
 
 
 class Tighten(CellSkill):

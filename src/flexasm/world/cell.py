@@ -66,6 +66,14 @@ class CellLayout:
     fixture_centre_xy: tuple[float, float] = (0.7, 0.0)
     fixture_half_xy: tuple[float, float] = (0.16, 0.07)
     fixture_height: float = 0.01  # m, plate thickness
+    # nut fixture (Publication 1 Sec. 7.1: "one fixture in which a single profile can be inserted for the
+    # slot nut assembly"): a pedestal with a clamp; a profile lies on it along y of B, its ends free, so that a
+    # slot nut slides in at an end and along the slot; narrower than a profile (40 mm), so that the fingers
+    # touch the profile's sides and the nut tool reaches a side slot; tall enough that the gripper, around a
+    # nut tool held level into a side slot, clears the table
+    nut_fixture_centre_xy: tuple[float, float] = (0.66, -0.27)
+    nut_fixture_half_xy: tuple[float, float] = (0.015, 0.03)
+    nut_fixture_height: float = 0.08  # m
     # storage area (a region of the table, on the arm's left)
     storage_lo_xy: tuple[float, float] = (0.27, 0.22)
     storage_hi_xy: tuple[float, float] = (0.70, 0.62)
@@ -116,6 +124,10 @@ class CellLayout:
     @property
     def fixture_top_z(self) -> float:
         return self.table_top_z + self.fixture_height
+
+    @property
+    def nut_fixture_top_z(self) -> float:
+        return self.table_top_z + self.nut_fixture_height
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -324,6 +336,35 @@ def fixture_pose(layout: CellLayout, base_part: StoredPart) -> np.ndarray:
                           "is too large for the fixture (mm)")
     p = np.array([fx - 0.5 * (lo[0] + hi[0]), fy - 0.5 * (lo[1] + hi[1]), layout.fixture_top_z - lo[2]])
     return _pose(R, p)
+
+
+def nut_fixture_pose(layout: CellLayout, part: StoredPart, n_slot: np.ndarray, entry: np.ndarray) -> np.ndarray:
+    """H_B_part of a profile clamped in the nut fixture: its planned grasp's approach down (as in storage, so
+    that the same grasp takes it out), its length along y of B over the pedestal, its lowest point on the
+    pedestal's top. Of the two such turns, the one whose slot (outward normal `n_slot`, part frame) faces up or
+    the arm's base, the nut's entry end (`entry`, part frame) nearer the base axis on a tie. ConfigError where
+    the slot would face the pedestal in both."""
+    R0 = _flat_rotation(part)
+    best, score = None, -np.inf
+    for a in (np.pi / 2, -np.pi / 2, 0.0, np.pi):
+        R = np.round(_rot_z(a) @ R0, 12)
+        w = part.corners() @ R.T
+        ext = w.max(axis=0) - w.min(axis=0)
+        if ext[1] + 1e-9 < ext[0]:
+            continue  # across the pedestal
+        n = R @ np.asarray(n_slot, float)
+        if n[2] < -0.5:
+            continue  # the slot faces down, onto the pedestal
+        H = _rest_on(R, part, layout.nut_fixture_centre_xy, layout.nut_fixture_top_z)
+        e = H[:3, :3] @ np.asarray(entry, float) + H[:3, 3]
+        toward_base = -float(n[:2] @ H[:2, 3]) / max(float(np.hypot(H[0, 3], H[1, 3])), 1e-9)
+        s = max(n[2], toward_base) - 1e-3 * float(np.hypot(e[0], e[1]))
+        if s > score:
+            best, score = H, s
+    if best is None:
+        raise ConfigError(f"nut fixture {part.name}", np.round(n_slot, 3), "the slot would face the pedestal "
+                          "with the planned grasp's approach down")
+    return best
 
 
 def tool_rest_poses(layout: CellLayout) -> dict[str, np.ndarray]:
