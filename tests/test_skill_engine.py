@@ -79,7 +79,8 @@ def test_the_upright_takes_its_nut_in_the_nut_fixture_and_joins_the_base_as_a_gr
     assert np.allclose(H_nut[:3, 3], H_goal[:3, 3], atol=1e-6)  # up to the nut's half turn about its z
     assert np.allclose(H_nut[:3, 2], H_goal[:3, 2], atol=1e-6)
     rows = store.skills(run)
-    assert rows[0]["path"] == "1"  # in the order they started
+    assert rows[0]["path"] == "1/insert_first_slot_nut"  # in the order they started
+    assert rows[1]["path"].startswith("1/insert_first_slot_nut/")
     assert all(row["outcome"] == "succeeded" for row in rows)
     resume = store.resume_point(run)
     assert resume.world is not None and resume.world.by_part("P2").state is ObjectState.PLACED

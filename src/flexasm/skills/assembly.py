@@ -118,7 +118,9 @@ def _rot_z(a: float) -> np.ndarray:
 
 
 LIMIT_MARGIN = 0.15  # rad, a target whose joints come this near a limit is taken only when no other is found
-HINT_SEEDS = 24  # the validation's latest transfer targets tried as IK seeds by _best_of
+HINT_SEEDS = 24  # the validation's transfer targets near a candidate tried as its IK seeds by _best_of
+HINT_RADIUS = 0.05  # m, a hint's task frame this near a candidate target seeds its IK
+HINT_MATCH = 0.1  # rad, an IK solution this near a hint is the validation's own target
 
 
 def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None = None) -> np.ndarray:
@@ -130,11 +132,14 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None
         return cands[0]
     arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
     q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
-    # seeds: the present joints, then where the validation reached its targets (near ones reach near targets:
-    # a target at the edge of the workspace is found from there when random restarts miss it)
-    seeds = [q0] + list(ctx.q_hints.values())[-HINT_SEEDS:]
+    hints = list(ctx.q_hints.values())
+    hint_at = [arm.fk(h)[:3, 3] for h in hints]
     best, cost = cands[0], np.inf
     for H in cands:
+        # seeds: the present joints, then where the validation reached targets near this one (a target at the
+        # edge of the workspace is found from there when random restarts miss it)
+        near = [h for h, p in zip(hints, hint_at) if np.linalg.norm(p - H[:3, 3]) < HINT_RADIUS][-HINT_SEEDS:]
+        seeds = [q0] + near
         for seed in seeds:
             r = solve_ik(arm, H, seed, collision_margin=0.0)
             if r.success:
@@ -150,8 +155,10 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None
         if any(q is None for q in qs):
             continue
         near_limit = any(np.any((q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - q < LIMIT_MARGIN)) for q in qs)
+        # in execution, the target the validation took (its joints are a hint): its transfer is known to exist
+        validated = any(np.max(np.abs(r.q - h)) < HINT_MATCH for h in near)
         c = (float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0)
-             + (200.0 if any(link_contacts(arm, q) for q in qs) else 0.0))
+             + (200.0 if any(link_contacts(arm, q) for q in qs) else 0.0) - (50.0 if validated else 0.0))
         if c < cost:
             best, cost = H, c
     return best

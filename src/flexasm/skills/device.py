@@ -20,6 +20,7 @@ from flexasm.skills.engine import CellSkill, SkillContext
 
 GRIP_FORCE = 40.0  # N, half the WSG 50's 80 N: holds the kit's parts (< 0.5 kg) with friction 1 (x4 margin)
 GRIPPER_S = 0.6  # s, a grip or release (WSG 50: 110 mm stroke at 420 mm/s, plus the settling)
+GRASP_SETTLE_S = 0.5  # s, the most a grip waits, after its fingers stop, for the gripper to report GRASPED
 
 
 # m: in straight motions the gripper, the tool and the carried part may touch (they are meant to), the arm's
@@ -158,6 +159,9 @@ class Grip(CellSkill):
     def execute(self, ctx: SkillContext, path: str) -> SkillResult:
         ctx.robot.gripper.grip(self.width, self.force)
         dt = moves.wait_gripper(ctx.robot)
+        t_end = dt + GRASP_SETTLE_S  # fingers stopped on a part still creep while its contacts settle
+        while not ctx.robot.gripper.grasped and dt < t_end:
+            dt += moves.wait(ctx.robot, 0.05)
         w = ctx.finger_width = ctx.robot.gripper.width
         if not ctx.robot.gripper.grasped:
             return self._result(SkillMode.EXECUTE, SkillOutcome.GRASP_FAILED,

@@ -24,6 +24,7 @@ SETTLE_S = 3.0  # s, the most a motion waits past its planned end
 LINEAR_SPEED = 0.10  # m/s, free Cartesian motions (approach, lift)
 CONTACT_SPEED = 0.02  # m/s, guarded motions into contact (Publication 4 Table 1: 20 mm/s)
 POS_TOL = 1.0e-3  # m, a Cartesian target is reached within this
+LIMIT_NEAR = 0.01  # rad, a joint this near its limit is at it (a motion that stops short says so)
 GUARD_SAMPLES = 3  # consecutive samples above a guard's force make a contact (90 ms at 33 Hz): not a spike
 STIFF = (3000.0, 3000.0, 3000.0, 200.0, 200.0, 200.0)  # N/m, Nm/rad: carrying and placing
 SOFT = (800.0, 800.0, 800.0, 60.0, 60.0, 60.0)  # N/m, Nm/rad: guarded motions, compliant on contact
@@ -121,7 +122,9 @@ def move_linear(robot, model: RobotModel, H_AT: np.ndarray, H_BT: np.ndarray, *,
             return MoveResult(True, "reached", m.t - t0, False, f_along, H)
         if m.t - t0 > budget:
             off = np.linalg.norm(H[:3, 3] - H_BT[:3, 3])
-            return MoveResult(guard_force is not None, f"stopped {off * 1e3:.1f} mm before the target",
+            at_limit = np.flatnonzero((m.q - model.q_min < LIMIT_NEAR) | (model.q_max - m.q < LIMIT_NEAR))
+            why = f" (joint {', '.join(str(j + 1) for j in at_limit)} at its limit)" if at_limit.size else ""
+            return MoveResult(guard_force is not None, f"stopped {off * 1e3:.1f} mm before the target{why}",
                               m.t - t0, guard_force is not None and off > 2 * pos_tol, f_along, H)
         m = robot.measure()
 
