@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexasm.errors import ConfigError
 from flexasm.motion.ik import solve_ik
 from flexasm.planning.kit import SCREW_HEAD_HEIGHT
 from flexasm.robot import scene as S
@@ -406,7 +407,11 @@ class PlacePegInHole(StepSkill):
         nut = self.step.moving[0]
         part = _nut_profile(ctx, nut)
         o = ctx.world.by_part(part)
-        H_BT = ctx.cell.nut_fixture_pose(part, nut, self.step.direction) @ _H_PT(ctx, o.id)
+        try:
+            H_BP = ctx.cell.nut_fixture_pose(part, nut, self.step.direction)
+        except ConfigError as e:  # the nut's slot would face the pedestal
+            raise WorldStateError(str(e)) from None
+        H_BT = H_BP @ _H_PT(ctx, o.id)
         down = np.array([0.0, 0.0, -1.0])
         g = ctx.cell.grasps[part]
         return [MoveFree(_shift(H_BT, -down * APPROACH), what=f"{part} above the nut fixture"),
@@ -429,9 +434,9 @@ class PickUpAndPlaceGroupInAssemblyFixture(StepSkill):
         return []
 
 
-def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
-    """The nut's goal H_BN in its profile (as believed, wherever the profile is) and how far back along the
-    joining direction it is outside the profile."""
+def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float, np.ndarray]:
+    """The nut's goal H_BN in its profile (as believed, wherever the profile is), how far back along the
+    joining direction it is outside the profile, and that direction d in B."""
     profile = _nut_profile(ctx, nut)
     H_BN = ctx.cell.goal_pose(nut, ctx.world, ref=profile)
     prof = ctx.cell.parts[profile]
@@ -441,15 +446,14 @@ def _slot_entry(ctx: SkillContext, step, nut: str) -> tuple[np.ndarray, float]:
     w = corners @ H_BPr[:3, :3].T + H_BPr[:3, 3]
     d = _direction_B(ctx, step, ref=profile)
     out = float(H_BN[:3, 3] @ d - (w @ d).min()) + 0.010 + 0.005  # the nut's half length and a clearance
-    return H_BN, out
+    return H_BN, out, d
 
 
 def _nut_entry(ctx: SkillContext, step) -> tuple[np.ndarray, np.ndarray, float]:
     """(H_BT at the slot's end, the slot's direction d in B, the slide's length): the nut's symmetric turn
     chosen for the entry and the slide's end together (a long slide can carry the wrist into its limit)."""
     nut = step.moving[0]
-    H_BN, out = _slot_entry(ctx, step, nut)
-    d = _direction_B(ctx, step, ref=_nut_profile(ctx, nut))
+    H_BN, out, d = _slot_entry(ctx, step, nut)
     o = ctx.world.by_part(nut)
     return _reachable_turn(ctx, _shift(H_BN, -d * out), _H_PT(ctx, o.id), o.type, then=d * out), d, out
 
