@@ -113,3 +113,24 @@ def test_a_stopped_run_resumes_from_the_last_finished_skill(tmp_path):
 def test_a_bad_database_url_is_one_clear_error():
     with pytest.raises(ConfigError, match="--db"):
         ProductStore("nosuchdialect://x")
+
+
+def test_a_file_that_is_no_database_or_is_locked_is_one_clear_error_and_is_kept(tmp_path):
+    bad = tmp_path / "bad.db"
+    junk = bytes(range(256)) * 12
+    bad.write_bytes(junk)
+    with pytest.raises(ConfigError, match="not a database"):
+        ProductStore(f"sqlite:///{bad}")
+    assert bad.read_bytes() == junk  # nothing written into it
+    import sqlite3
+
+    held = tmp_path / "held.db"
+    other = sqlite3.connect(held, isolation_level=None)
+    other.execute("CREATE TABLE t (x)")
+    other.execute("BEGIN EXCLUSIVE")  # another process writing
+    try:
+        with pytest.raises(ConfigError, match="locked"):
+            ProductStore(f"sqlite:///{held}?timeout=0.2")
+    finally:
+        other.execute("ROLLBACK")
+        other.close()

@@ -137,10 +137,10 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None
     hint_at = [arm.fk(h)[:3, 3] for h in hints]
     best, cost = cands[0], np.inf
     for H in cands:
-        # seeds: the present joints, then where the validation reached targets near this one (a target at the
-        # edge of the workspace is found from there when random restarts miss it)
+        # seeds: where the validation reached targets near this one (a target at the edge of the workspace is
+        # found from there when random restarts miss it), then the present joints
         near = [h for h, p in zip(hints, hint_at) if np.linalg.norm(p - H[:3, 3]) < HINT_RADIUS][-HINT_SEEDS:]
-        seeds = [q0] + near
+        seeds = near[::-1] + [q0]  # the latest hints first: a target the validation took is found on its branch
         for seed in seeds:
             r = solve_ik(arm, H, seed, collision_margin=0.0)
             if r.success:

@@ -17,7 +17,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from sqlalchemy import JSON, DateTime, ForeignKey, String, Text, create_engine, select
-from sqlalchemy.exc import ArgumentError, IntegrityError, OperationalError
+from sqlalchemy.exc import ArgumentError, DatabaseError, IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from flexasm.errors import ConfigError
@@ -99,7 +99,7 @@ class ProductStore:
                 Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
             self.engine = create_engine(url)
             _Base.metadata.create_all(self.engine)
-        except (ArgumentError, OperationalError, ImportError) as e:
+        except (ArgumentError, DatabaseError, ImportError) as e:  # a bad URL, a file that is no database, a lock
             raise ConfigError("--db", url, f"cannot open the database ({' '.join(str(e).split())[:200]})") from None
         default = Path(url.removeprefix("sqlite:///")).parent if url.startswith("sqlite:///") else Path("out")
         self.artefacts = Path(artefacts) if artefacts is not None else default / "artefacts"
