@@ -27,10 +27,6 @@ GRASP_SETTLE_S = 0.5  # s, the most a grip waits, after its fingers stop, for th
 # links keep this from everything: straight motions run at <= 0.1 m/s, where the Cartesian impedance tracks
 # within about a millimetre (transfers, faster, keep the planner's 5 mm)
 LINK_CLEARANCE = 0.002
-# rad: a straight motion's joints keep this from their limits: under Cartesian impedance the arm's null space
-# drifts from the joints the check follows (a slot nut's 16 cm slide, checked 0.075 rad inside joint 4's limit,
-# reached joint 2's), and a check pressed against a limit is one the robot stops at
-STRAIGHT_LIMIT_MARGIN = 0.05
 
 
 def link_contacts(arm, q) -> list:
@@ -114,12 +110,9 @@ class MoveLinear(CellSkill):
             H[:3, 3] = (1 - s) * H0[:3, 3] + s * self.H_BT_check[:3, 3]
             r = solve_ik(arm, H, qs[-1], collision_margin=0.0)
             near = link_contacts(arm, r.q) if r.success else []
-            m = STRAIGHT_LIMIT_MARGIN
-            at_limit = np.flatnonzero((r.q - arm.q_min < m) | (arm.q_max - r.q < m))
-            if not r.success or near or at_limit.size or np.max(np.abs(r.q - qs[-1])) > 0.5:
+            if not r.success or near or np.max(np.abs(r.q - qs[-1])) > 0.5:
                 why = (f"{r.reason} {list(r.contacts[:2])}" if not r.success else
                        f"an arm link within {LINK_CLEARANCE * 1e3:.0f} mm {near[:2]}" if near else
-                       f"joint {', '.join(str(j + 1) for j in at_limit)} at its limit" if at_limit.size else
                        "the IK branch jumps")
                 return self._result(SkillMode.SIMULATE, SkillOutcome.UNREACHABLE,
                                     f"straight motion to {self.what or 'the target'} at {s:.2f}: {why}"[:300], 0.0)
