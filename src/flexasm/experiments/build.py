@@ -59,15 +59,16 @@ class BuildResult:
                 "wall_s": round(self.wall_s, 1)}
 
 
-def _goal_errors(sim, product: Product) -> dict[str, tuple[float, float]]:
-    """Ground truth: each part's (position m, angle rad) error relative to the base part against the product,
-    the angle taken over the part's symmetric turns about its own z (a slot nut turned by half a turn is the
-    same nut in the same place)."""
-    base = product.parts[product.base]
-    H_B_base = sim.true_pose(base.name)
+def _goal_errors(sim, product: Product, refs: dict[str, str] | None = None) -> dict[str, tuple[float, float]]:
+    """Ground truth: each part's (position m, angle rad) error relative to the base part (or to `refs[part]`,
+    the part its group is held by: a slot nut in a profile still waiting in the nut fixture) against the
+    product, the angle taken over the part's symmetric turns about its own z (a slot nut turned by half a turn
+    is the same nut in the same place)."""
+    parts = {p.name: p for p in product.parts}
     out = {}
     for part in product.parts:
-        H_goal = H_B_base @ inv(base.H_WP) @ part.H_WP
+        ref = parts[(refs or {}).get(part.name, product.parts[product.base].name)]
+        H_goal = sim.true_pose(ref.name) @ inv(ref.H_WP) @ part.H_WP
         E = inv(H_goal) @ sim.true_pose(part.name)
         m = SYMMETRY.get(part.type, 1)
         angles = []
@@ -112,7 +113,18 @@ def execute(product: Product, validation: Validation, layout: CellLayout, *, see
             failures.append({"step": s.step, "task_type": s.task_type, "outcome": r.outcome.value,
                              "skill": r.details.get("failed", ""), "reason": r.reason})
             break
-    errors = _goal_errors(sim, product)
+    # a part whose group has not reached the assembly yet is judged in its group (a nut in its profile that
+    # waits in the nut fixture)
+    base_group = ctx.world.by_part(base).group
+    refs = {}
+    for o in ctx.world.objects.values():
+        members = ctx.world.group_members(o.id)
+        if o.part is None or o.group == base_group or any(m.holder == "fixture" for m in members):
+            continue
+        held = [m.part for m in members if m.type == "profile" and m.part != o.part]
+        if held:
+            refs[o.part] = held[0]
+    errors = _goal_errors(sim, product, refs)
     done = {p for row in rows if row["outcome"] == "succeeded" for p in row["moving"]}
     at_goal = {name: bool(dp <= GOAL_POS_TOL and da <= GOAL_ANG_TOL) for name, (dp, da) in errors.items()
                if name in done}

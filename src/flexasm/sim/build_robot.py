@@ -21,6 +21,7 @@ a weld to the profile (a spring-ball slot nut).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,7 @@ _WELD_ROWS = np.array([int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)])
 FINGER_SPEED = 0.1  # m/s per finger, the WSG 50's grip speed as commanded here (data sheet: up to 0.42 m/s)
 GRASP_TRAVEL = 1.0e-3  # m: stopped more than this before the commanded width is GRASPED
 FINGER_REST_SPEED = 2.0e-3  # m/s: fingers slower than this have stopped
+REST_WINDOW_S = 0.05  # s, the stop is judged on the opening's change over this window
 LOCK_TOL_POS = 2.0e-3  # m, the changer's alignment range (its locking pins centre the plate), modelled
 LOCK_TOL_ANGLE = np.deg2rad(2.0)  # rad, modelled
 MAGNET_RANGE = 2.0e-3  # m, the magnetic tip latches a part this close
@@ -136,6 +138,8 @@ class SimGripper:
         self.setpoint = self.target
         self.gripping = False
         self.latched: str | None = None  # the part welded to the gripper
+        self._dt = None
+        self._widths: deque = deque()  # the opening at each physics step over the last REST_WINDOW_S
 
     def grip(self, width: float, force: float) -> None:
         if not 0.0 <= width <= WSG_STROKE:
@@ -160,13 +164,19 @@ class SimGripper:
 
     @property
     def grasped(self) -> bool:
-        d = self._r.d
-        stopped = np.all(np.abs(d.qvel[self.dof_ids]) < FINGER_REST_SPEED)
+        # stopped: the opening moved less than FINGER_REST_SPEED on average over the last REST_WINDOW_S (fingers
+        # pressed on a part creep and jitter in MuJoCo's soft contact; an instant's velocity flickers around it)
+        stopped = len(self._widths) == self._widths.maxlen and \
+            abs(self._widths[-1] - self._widths[0]) < 2 * FINGER_REST_SPEED * REST_WINDOW_S
         return bool(self.gripping and self.setpoint == self.target and stopped
                     and self.width > 2 * self.target + GRASP_TRAVEL)
 
     # -- per physics step -----------------------------------------------------------------------------
     def step(self, dt: float) -> None:
+        if self._widths.maxlen is None or self._dt != dt:
+            self._dt = dt
+            self._widths = deque(maxlen=max(2, int(round(REST_WINDOW_S / dt)) + 1))
+        self._widths.append(self.width)
         delta = self.target - self.setpoint
         step = FINGER_SPEED * dt
         self.setpoint = self.target if abs(delta) <= step else self.setpoint + np.sign(delta) * step

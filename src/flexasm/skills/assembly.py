@@ -129,13 +129,14 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None
     current joints) keeps the arm's links clear of the parts, lands clear of the joint limits and nearest the
     current joints; the first if none is reachable (the motion skill then says why). `then` (3,): the motion
     goes on by this translation from the target (a slot nut's slide along its slot), whose end is judged too."""
+    ctx.target_seeds = []
     if len(cands) == 1:
         return cands[0]
     arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
     q0 = ctx.robot.measure().q if ctx.robot is not None else ctx.q
     hints = list(ctx.q_hints.values())
     hint_at = [arm.fk(h)[:3, 3] for h in hints]
-    best, cost = cands[0], np.inf
+    best, cost, q_best = cands[0], np.inf, None
     for H in cands:
         # seeds: where the validation reached targets near this one (a target at the edge of the workspace is
         # found from there when random restarts miss it), then the present joints
@@ -156,12 +157,14 @@ def _best_of(ctx: SkillContext, cands: list[np.ndarray], then: np.ndarray | None
         if any(q is None for q in qs):
             continue
         near_limit = any(np.any((q - arm.q_min < LIMIT_MARGIN) | (arm.q_max - q < LIMIT_MARGIN)) for q in qs)
-        # in execution, the target the validation took (its joints are a hint): its transfer is known to exist
+        # in execution, the target the validation took (its joints are a hint): its transfer and the motions
+        # after it were checked on that branch, whatever its margins
         validated = any(np.max(np.abs(r.q - h)) < HINT_MATCH for h in near)
         c = (float(np.abs(r.q - q0).sum()) + (100.0 if near_limit else 0.0)
-             + (200.0 if any(link_contacts(arm, q) for q in qs) else 0.0) - (50.0 if validated else 0.0))
+             + (200.0 if any(link_contacts(arm, q) for q in qs) else 0.0) - (1000.0 if validated else 0.0))
         if c < cost:
-            best, cost = H, c
+            best, cost, q_best = H, c, r.q
+    ctx.target_seeds = [] if q_best is None else [q_best]  # the transfer to it starts its IK from these joints
     return best
 
 

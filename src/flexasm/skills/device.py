@@ -55,9 +55,11 @@ class MoveFree(CellSkill):
     def _plan(self, ctx: SkillContext, q0: np.ndarray, path: str):
         arm = ctx.cell.arm_scene(ctx.world, ctx.tool, ctx.in_hand, ctx.finger_width)
         hint = ctx.q_hints.get(path)  # where the validation reached this target
+        # then the joints the skill found this target at when it chose it (a part's symmetric turn)
+        seeds = ([] if hint is None else [hint]) + list(ctx.target_seeds)
+        ctx.target_seeds = []
         ik_kw = {"restarts": 40, "rng": ctx.rng}
-        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw=ik_kw,
-                            goal_seeds=() if hint is None else (hint,))
+        return transfer_via(arm, q0, self.H_BT, lift=self.lift, rng=ctx.rng, ik_kw=ik_kw, goal_seeds=tuple(seeds))
 
     def simulate(self, ctx: SkillContext, path: str) -> SkillResult:
         r = self._plan(ctx, ctx.q, path)

@@ -51,6 +51,7 @@ class SkillContext:
     finger_width: float | None = None  # m, the gripper's opening as last commanded or measured; None: fully open
     last_H_BT: Any = None  # the task frame where the last straight motion ended (execute mode)
     q_hints: dict = field(default_factory=dict)  # skill path -> joints the validation reached its target with
+    target_seeds: list = field(default_factory=list)  # joints a skill found its chosen target at (transfer's IK seeds)
 
     def emit(self, kind: str, path: str, name: str, detail: dict) -> None:
         if self.on_event is not None:
