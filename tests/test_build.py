@@ -87,9 +87,10 @@ def test_a_nut_is_not_slid_into_a_profile_that_only_stands():
     assert PlaceSlotNutIntoProfile(by_nut["N1a"]).check(ctx) is None
 
 
-def test_an_invalid_plan_is_not_executed_and_its_report_says_why(tmp_path):
-    """The nut fixture out of the arm's reach: no plan validates, nothing is executed, the report holds the
-    validation's tasks and its reason."""
+def test_a_refused_step_goes_back_to_the_planner_and_an_invalid_plan_is_not_executed(tmp_path):
+    """A failure injected in simulate mode: the nut fixture moved out of the arm's reach. The upright's first
+    nut is refused (excluded with its reason), the planner is asked again without that joining and its next
+    sequence avoids it; no plan validates, nothing is executed, the report holds the validation's reason."""
     p = load_product("l-shape")
     from flexasm.experiments.build import build
 
@@ -97,6 +98,13 @@ def test_an_invalid_plan_is_not_executed_and_its_report_says_why(tmp_path):
     r = build(p, CellLayout(nut_fixture_centre_xy=(0.9, -0.6)), max_replans=1, on_event=log)
     assert not r.success and r.tasks == [] and r.failures[0]["stage"] == "validation"
     assert np.isfinite(r.wall_s)
+    v = r.validation
+    assert (["N1b"], ["P2"]) in v.excluded and v.replans == 1  # the planner was asked again, and refused again
+    why = next(e["reason"] for e in v.to_json()["excluded"] if e["moving"] == ["N1b"] and e["fixed"] == ["P2"])
+    assert why.startswith(("unreachable", "precondition_failed")), why
+    second = plan(p, exclude=v.excluded[:1])
+    assert second.feasible
+    assert all((sorted(s.moving), sorted(s.fixed)) != tuple(v.excluded[0]) for s in second.steps)
     write_report(r, log, tmp_path)
     j = json.loads((tmp_path / "build.json").read_text())
     assert j["success"] is False and j["failures"][0]["reason"]

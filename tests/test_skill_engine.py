@@ -16,7 +16,6 @@ from flexasm.skills.assembly import PlaceGroupOnAssembly, TaskSkill
 from flexasm.skills.base import SkillMode, SkillOutcome
 from flexasm.skills.cell import CellModel, inv
 from flexasm.skills.engine import SkillContext
-from flexasm.world.cell import CellLayout
 from flexasm.world.state import ObjectState
 from flexasm.world.store import ProductStore
 
@@ -93,20 +92,3 @@ def test_placing_what_is_not_carried_is_a_typed_failure(lshape):
     res = PlaceGroupOnAssembly(step).run(ctx, SkillMode.SIMULATE)
     assert res.outcome is SkillOutcome.PRECONDITION_FAILED
     assert "not carried" in res.reason
-
-
-def test_a_refused_step_goes_back_to_the_planner():
-    """A failure injected in simulate mode: the nut fixture moved out of the arm's reach. The upright's first
-    nut is refused (excluded with its reason), the planner is asked again without that joining, and its next
-    sequence avoids it; with no other way to that nut, the validation stops with a clear reason."""
-    p = load_product("l-shape")
-    far = CellLayout(nut_fixture_centre_xy=(0.9, -0.6))
-    v = validate(p, far, max_replans=2)
-    assert not v.valid
-    assert (["N1b"], ["P2"]) in v.excluded
-    j = v.to_json()
-    why = next(e["reason"] for e in j["excluded"] if e["moving"] == ["N1b"] and e["fixed"] == ["P2"])
-    assert why.startswith(("unreachable", "precondition_failed")), why
-    second = plan(p, exclude=v.excluded[:1])
-    assert all((sorted(s.moving), sorted(s.fixed)) != tuple(v.excluded[0]) for s in second.steps)
-    assert all(t["outcome"] in {o.value for o in SkillOutcome} for t in j["tasks"])
