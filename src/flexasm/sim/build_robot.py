@@ -138,8 +138,8 @@ class SimGripper:
         self.setpoint = self.target
         self.gripping = False
         self.latched: str | None = None  # the part welded to the gripper
-        self._dt = None
-        self._widths: deque = deque()  # the opening at each physics step over the last REST_WINDOW_S
+        # the opening at each physics step of a grip over the last REST_WINDOW_S
+        self._widths: deque = deque(maxlen=max(2, int(round(REST_WINDOW_S / robot.m.opt.timestep)) + 1))
 
     def grip(self, width: float, force: float) -> None:
         if not 0.0 <= width <= WSG_STROKE:
@@ -148,6 +148,7 @@ class SimGripper:
             raise ConfigError("gripper.force", force, f"must lie in [{WSG_MIN_FORCE}, {WSG_MAX_FORCE}] N (WSG 50)")
         self._r.m.actuator_forcerange[self.actuators] = [-force, force]
         self.target, self.gripping = width / 2, True
+        self._widths.clear()
 
     def release(self, width: float) -> None:
         if not 0.0 <= width <= WSG_STROKE:
@@ -173,10 +174,8 @@ class SimGripper:
 
     # -- per physics step -----------------------------------------------------------------------------
     def step(self, dt: float) -> None:
-        if self._widths.maxlen is None or self._dt != dt:
-            self._dt = dt
-            self._widths = deque(maxlen=max(2, int(round(REST_WINDOW_S / dt)) + 1))
-        self._widths.append(self.width)
+        if self.gripping:
+            self._widths.append(self.width)
         delta = self.target - self.setpoint
         step = FINGER_SPEED * dt
         self.setpoint = self.target if abs(delta) <= step else self.setpoint + np.sign(delta) * step
